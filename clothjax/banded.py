@@ -1,0 +1,139 @@
+"""Symmetric banded matrices: ordering, assembly and Cholesky factorisation.
+
+The stiffness matrix of a cloth couples only particles that share an element. Ordered by
+reverse Cuthill–McKee (or a coordinate sweep, whichever is narrower), it is banded with a
+half-bandwidth b of a few mesh rows, so its Cholesky factor costs O(n b²) time and O(n b)
+memory, where a dense Jacobian would cost O(n³) and O(n²). This is the equilibrium
+solver's preconditioner (and, when it is exact, its direct solver).
+
+Storage is LAPACK's lower band format, flattened: entry (p, q), p ≥ q, of an n × n matrix
+is at (p − q)·n + q; one extra scratch slot absorbs entries that are not stored (the upper
+triangle and fixed degrees of freedom). The factorisation and solves call LAPACK's banded
+Cholesky (dpbtrf / dpbtrs, via SciPy) through `jax.pure_callback`: XLA has no banded
+Cholesky, and LAPACK's is 4× faster on CPU than a blocked one written in JAX. They are
+never differentiated (gradients come from the implicit function theorem), work under
+`jit` and `vmap` (one call per batch member).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+from jaxtyping import Array, Float, Int
+from scipy.linalg import lapack
+from scipy.sparse.csgraph import reverse_cuthill_mckee
+from threadpoolctl import threadpool_limits
+
+
+class BandedLayout(eqx.Module):
+    """Shape of a symmetric banded matrix: n_dof unknowns, half-bandwidth `bandwidth`."""
+
+    n_dof: int = eqx.field(static=True)
+    bandwidth: int = eqx.field(static=True)
+
+    @property
+    def size(self) -> int:
+        return (self.bandwidth + 1) * self.n_dof + 1
+
+    @property
+    def scratch(self) -> int:
+        return self.size - 1
+
+    def slots(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Flat storage index of entries (p, q) (DOF index arrays, −1 = fixed DOF)."""
+        d = p - q
+        stored = (p >= 0) & (q >= 0) & (d >= 0) & (d <= self.bandwidth)
+        return np.where(stored, d * self.n_dof + q, self.scratch).astype(np.int32)
+
+    def element_slots(self, dofs: np.ndarray) -> np.ndarray:
+        """(E, m, m) storage slots of element matrices whose rows are the DOFs `dofs` (E, m)."""
+        return self.slots(dofs[:, :, None], dofs[:, None, :])
+
+    def diagonal_slots(self) -> np.ndarray:
+        return np.arange(self.n_dof, dtype=np.int32)
+
+    def zeros(self) -> Float[Array, " size"]:
+        return jnp.zeros(self.size)
+
+    def band(self, flat: Float[Array, " size"]) -> Float[Array, "b1 n"]:
+        """The (bandwidth + 1, n) lower band array (row d: the d-th sub-diagonal)."""
+        return flat[:-1].reshape(self.bandwidth + 1, self.n_dof)
+
+
+def _host_factor(band):
+    # One BLAS thread: XLA's threads are busy around the callback, and OpenBLAS threads
+    # competing with them make dpbtrf tens of times slower.
+    with threadpool_limits(limits=1, user_api="blas"):
+        c, info = lapack.dpbtrf(np.asarray(band, dtype=np.float64), lower=1)
+    return c, np.asarray(info == 0)
+
+
+def _host_solve(c, b):
+    x, _ = lapack.dpbtrs(np.asarray(c), np.asarray(b, dtype=np.float64), lower=1)
+    return x
+
+
+class BandedCholesky(eqx.Module):
+    """Cholesky factor of a symmetric positive definite banded matrix (lower band form)."""
+
+    factor: Float[Array, "b1 n"]
+    ok: Array  # False if the matrix was not positive definite
+
+    def solve(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
+        """A⁻¹ b."""
+        return jax.pure_callback(_host_solve, jax.ShapeDtypeStruct(b.shape, jnp.float64),
+                                 self.factor, b, vmap_method="sequential")
+
+
+def cholesky(layout: BandedLayout, flat: Float[Array, " size"]) -> BandedCholesky:
+    """Factorise the symmetric banded matrix stored in `flat`."""
+    band = layout.band(flat)
+    factor, ok = jax.pure_callback(
+        _host_factor, (jax.ShapeDtypeStruct(band.shape, jnp.float64), jax.ShapeDtypeStruct((), jnp.bool_)),
+        band, vmap_method="sequential",
+    )
+    return BandedCholesky(factor, ok)
+
+
+def matvec(layout: BandedLayout, flat: Float[Array, " size"], x: Float[Array, " n"]) -> Float[Array, " n"]:
+    """A @ x for the symmetric banded matrix stored in `flat`."""
+    band, n = layout.band(flat), layout.n_dof
+    y = band[0] * x
+    for d in range(1, layout.bandwidth + 1):
+        y = y.at[d:].add(band[d, : n - d] * x[: n - d]).at[: n - d].add(band[d, : n - d] * x[d:])
+    return y
+
+
+def band_ordering(n: int, pairs: Int[np.ndarray, "P 2"], coords: Float[np.ndarray, "n 2"]) -> tuple[np.ndarray, int]:
+    """An ordering of n vertices with a narrow band for the coupling graph `pairs`.
+
+    Tries reverse Cuthill–McKee, sweeps along directions and sweeps around the centre;
+    returns the ordering (new position → vertex) and its half-bandwidth in vertices.
+    """
+    if n == 0:
+        return np.zeros(0, np.int64), 0
+    pairs = np.asarray(pairs).reshape(-1, 2)
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    graph = graph + graph.T
+    candidates = [np.asarray(reverse_cuthill_mckee(graph, symmetric_mode=True))]
+    centred = coords - coords.mean(0)
+    polar = np.arctan2(centred[:, 1], centred[:, 0])
+    for angle in np.linspace(0, np.pi, 8, endpoint=False):
+        # sweeps along a direction (strips, rectangles) ...
+        candidates.append(np.argsort(centred @ np.array([np.cos(angle), np.sin(angle)]), kind="stable"))
+        # ... and around the centre from a cut at `angle`, both ways at once (annuli: the
+        # two fronts meet again opposite the cut, so the ring never closes on itself)
+        gap = np.abs(np.angle(np.exp(1j * (polar - angle))))
+        candidates.append(np.argsort(gap, kind="stable"))
+
+    def bandwidth(order):
+        pos = np.empty(n, np.int64)
+        pos[order] = np.arange(n)
+        return int(np.max(np.abs(pos[pairs[:, 0]] - pos[pairs[:, 1]]), initial=0))
+
+    widths = [bandwidth(o) for o in candidates]
+    best = int(np.argmin(widths))
+    return candidates[best], widths[best]

@@ -1,0 +1,213 @@
+"""The `clothjax` command: drape lab tests from the shell. Thin: parses, calls the library,
+reports. Bad input gives one line on stderr and exit status 2; a failed simulation exit 1;
+no partial output files either way."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_FABRIC = "cotton"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise UsageError(message)
+
+
+class UsageError(Exception):
+    """Bad command-line input (exit status 2)."""
+
+
+def _floats(text: str) -> float | tuple[float, float]:
+    """A number or a warp,weft pair."""
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or warp,weft pair, got {text!r}") from None
+    if len(values) == 1:
+        return values[0]
+    if len(values) == 2:
+        return values[0], values[1]
+    raise argparse.ArgumentTypeError(f"expected a number or warp,weft pair, got {text!r}")
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="clothjax", description="Differentiable cloth drape tests (SI units).")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    drape = sub.add_parser("drape", help="drape a fabric in a lab test and write the result")
+    drape.add_argument("scene", choices=["cantilever", "cusick"])
+    drape.add_argument("--out", required=True, help="output file: .h5, .obj, .ply, .stl or .png")
+    drape.add_argument("--fabric", default=DEFAULT_FABRIC,
+                       help=f"named fabric to start from (default {DEFAULT_FABRIC}; see `clothjax fabrics`)")
+    drape.add_argument("--density", type=_number, help="areal density, kg/m²")
+    drape.add_argument("--stretch", type=_floats, help="tensile stiffness, N/m (or warp,weft)")
+    drape.add_argument("--shear", type=_number, help="shear stiffness, N/m")
+    drape.add_argument("--bend", type=_floats, help="bending rigidity, N·m (or warp,weft)")
+    drape.add_argument("--damping", type=_number, help="damping rate, 1/s (dynamics only)")
+    drape.add_argument("--resolution", type=_number, help="particle spacing, m")
+    drape.add_argument("--direction", choices=["warp", "weft", "bias"], default="warp",
+                       help="cantilever: grain along the strip")
+    drape.add_argument("--length", type=_number, default=0.15, help="cantilever overhang, m")
+    drape.add_argument("--width", type=_number, default=0.025, help="cantilever strip width, m")
+    drape.add_argument("--specimen-diameter", type=_number, default=0.30, help="Cusick specimen, m")
+    drape.add_argument("--support-diameter", type=_number, default=0.18, help="Cusick support disc, m")
+    drape.add_argument("--seed", type=int, default=0, help="Cusick: symmetry-breaking seed")
+
+    demo = sub.add_parser("demo", help="the main job on a built-in default fabric")
+    demo.add_argument("--out-dir", default="clothjax-demo", help="folder for the results")
+
+    sub.add_parser("fabrics", help="list the built-in fabrics")
+    return p
+
+
+class _Progress:
+    """Newton-step progress on stderr, at most a few lines per second."""
+
+    def __init__(self, label: str):
+        self.label, self.last, self.start = label, 0.0, time.perf_counter()
+
+    def __call__(self, step, residual, energy, damping):
+        now = time.perf_counter()
+        if now - self.last > 0.5:
+            self.last = now
+            print(f"\r  {self.label}: Newton step {int(step):4d}, largest force {float(residual):.2e} N",
+                  end="", file=sys.stderr, flush=True)
+
+    def done(self, drape):
+        print(f"\r  {self.label}: {int(drape.steps)} Newton steps in {time.perf_counter() - self.start:.1f} s"
+              + " " * 20, file=sys.stderr, flush=True)
+
+
+def _fabric(args):
+    from . import named_fabrics
+
+    fabrics = named_fabrics()
+    if args.fabric not in fabrics:
+        raise UsageError(f"unknown fabric {args.fabric!r}: choose from {', '.join(fabrics)}")
+    changes = {k: getattr(args, k) for k in ("density", "stretch", "shear", "bend", "damping")
+               if getattr(args, k) is not None}
+    return fabrics[args.fabric].replace(**changes)
+
+
+def _check_output(path: Path):
+    from .drape import FORMATS
+
+    if path.suffix.lower() not in FORMATS:
+        raise UsageError(f"unknown output format {path.suffix!r} for {path}: use one of {', '.join(FORMATS)}")
+    if not path.parent.is_dir():
+        raise UsageError(f"output folder {path.parent} does not exist")
+
+
+def _drape(scene: str, fabric, args, label: str):
+    from . import lab
+
+    progress = _Progress(label)
+    if scene == "cantilever":
+        drape = lab.cantilever(fabric, args.length, args.width, args.direction, args.resolution, progress=progress)
+    else:
+        drape = lab.cusick(fabric, args.specimen_diameter, args.support_diameter, args.resolution, args.seed,
+                           progress=progress)
+    drape.positions.block_until_ready()
+    progress.done(drape)
+    return drape
+
+
+def _report(drape) -> str:
+    m = drape.measures()
+    if drape.kind == "cusick":
+        return f"drape coefficient {m['drape_coefficient']:.3f}, {m['node_count']} nodes"
+    return (f"chord angle {m['chord_angle_deg']:.2f}°, tip drop {100 * m['tip_drop_m']:.2f} cm, "
+            f"bending length {100 * m['bending_length_m']:.2f} cm")
+
+
+def _cmd_drape(args):
+    from . import lab
+
+    out = Path(args.out)
+    _check_output(out)
+    fabric = _fabric(args)
+    if args.scene == "cantilever":  # check the geometry before announcing the work
+        lab.cantilever_scene(args.length, args.width, args.direction, args.resolution)
+    else:
+        lab.cusick_scene(args.specimen_diameter, args.support_diameter, args.resolution)
+    print(f"clothjax: {args.scene} drape of {_describe(fabric)}", file=sys.stderr)
+    drape = _drape(args.scene, fabric, args, args.scene)
+    drape.save(out)
+    print(f"{args.scene}: {_report(drape)}; wrote {out}")
+
+
+def _cmd_demo(args):
+    from . import named_fabrics
+
+    out = Path(args.out_dir)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    fabric = named_fabrics()[DEFAULT_FABRIC]
+    print(f"clothjax demo: Cusick drape of the built-in {DEFAULT_FABRIC} ({_describe(fabric)})", file=sys.stderr)
+    ns = argparse.Namespace(specimen_diameter=0.30, support_diameter=0.18, resolution=None, seed=0)
+    drape = _drape("cusick", fabric, ns, "Cusick 30 cm on 18 cm")
+    for suffix in (".h5", ".png"):
+        drape.save(out / f"cusick{suffix}")
+    print(f"Cusick: {_report(drape)}; wrote {out / 'cusick.h5'} and {out / 'cusick.png'}")
+
+
+def _describe(fabric) -> str:
+    s, b = fabric.stretch.tolist(), fabric.bend.tolist()
+    return (f"density {float(fabric.density):g} kg/m², stretch {s[0]:g}/{s[1]:g} N/m, shear {float(fabric.shear):g} N/m, "
+            f"bend {b[0]:.3g}/{b[1]:.3g} N·m (warp/weft)")
+
+
+def _cmd_fabrics(args):
+    from . import named_fabrics
+
+    for name, fabric in named_fabrics().items():
+        c = fabric.bending_length.tolist()
+        print(f"{name:8s} {_describe(fabric)}; bending length {100 * c[0]:.2f}/{100 * c[1]:.2f} cm")
+
+
+def error_message(exc: BaseException) -> str:
+    """One line saying what went wrong, from an exception of the library or of JAX."""
+    text = str(exc)
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith(("settle ", "simulate ", "equinox.EquinoxRuntimeError: ")):
+            return line.removeprefix("equinox.EquinoxRuntimeError: ")
+    first = next((line.strip() for line in text.splitlines() if line.strip()), type(exc).__name__)
+    return first
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+        commands = {"drape": _cmd_drape, "demo": _cmd_demo, "fabrics": _cmd_fabrics}
+        commands[args.command](args)
+        return 0
+    except UsageError as e:
+        print(f"clothjax: error: {e}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError) as e:
+        print(f"clothjax: error: {error_message(e)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("clothjax: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # a failed simulation: say what, no traceback
+        print(f"clothjax: failed: {error_message(e)}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

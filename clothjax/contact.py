@@ -1,0 +1,144 @@
+"""Colliders and the contact penalty.
+
+A collider is a rigid solid described by its signed distance d(x) (m, negative inside).
+Contact is a penalty energy ½ k A_i p_i² per particle, where p_i is the depth of particle i
+inside the contact margin (smoothed over a tenth of the margin so that Newton's method sees
+a smooth energy), k a pressure per unit penetration (Pa/m = N/m³) and A_i the particle's
+rest area, so the penalty is the same at any mesh resolution. No friction: static drapes
+are computed without it.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+
+def _vec(x) -> Array:
+    return jnp.asarray(x, dtype=float).reshape(3)
+
+
+class Collider(eqx.Module):
+    """A rigid collider with a signed distance function (m, negative inside)."""
+
+    @abc.abstractmethod
+    def signed_distance(self, x: Float[Array, "N 3"]) -> Float[Array, " N"]:
+        """Signed distance of each point to the collider surface, m."""
+
+
+class Plane(Collider):
+    """The half-space below a plane through `point` with upward unit `normal` (default: ground z = 0)."""
+
+    point: Float[Array, "3"]
+    normal: Float[Array, "3"]
+
+    def __init__(self, point: ArrayLike = (0.0, 0.0, 0.0), normal: ArrayLike = (0.0, 0.0, 1.0)):
+        self.point = _vec(point)
+        n = _vec(normal)
+        self.normal = n / jnp.linalg.norm(n)
+
+    def signed_distance(self, x):
+        return (x - self.point) @ self.normal
+
+
+class Sphere(Collider):
+    """A sphere of `radius` (m) about `centre`."""
+
+    centre: Float[Array, "3"]
+    radius: Float[Array, ""]
+
+    def __init__(self, centre: ArrayLike, radius: ArrayLike):
+        self.centre, self.radius = _vec(centre), jnp.asarray(radius, dtype=float)
+
+    def signed_distance(self, x):
+        return jnp.linalg.norm(x - self.centre, axis=-1) - self.radius
+
+
+class Capsule(Collider):
+    """A capsule: the points within `radius` of the segment a–b (a limb, a hanger bar)."""
+
+    a: Float[Array, "3"]
+    b: Float[Array, "3"]
+    radius: Float[Array, ""]
+
+    def __init__(self, a: ArrayLike, b: ArrayLike, radius: ArrayLike):
+        self.a, self.b, self.radius = _vec(a), _vec(b), jnp.asarray(radius, dtype=float)
+
+    def signed_distance(self, x):
+        ab = self.b - self.a
+        t = jnp.clip(((x - self.a) @ ab) / jnp.dot(ab, ab), 0.0, 1.0)
+        return jnp.linalg.norm(x - (self.a + t[:, None] * ab), axis=-1) - self.radius
+
+
+class SupportDisc(Collider):
+    """A vertical cylinder (a support disc on its pedestal) with a rounded rim.
+
+    The top face is the plane z = `top`, the axis passes through `centre` (x, y), the radius
+    is `radius`; the edge of the top face is rounded with radius `rim` so that cloth drapes
+    over it smoothly; the solid extends `height` below the top.
+    """
+
+    centre: Float[Array, "2"]
+    top: Float[Array, ""]
+    radius: Float[Array, ""]
+    rim: Float[Array, ""]
+    height: Float[Array, ""]
+
+    def __init__(self, radius: ArrayLike, *, centre: ArrayLike = (0.0, 0.0), top: ArrayLike = 0.0,
+                 rim: ArrayLike = 1e-3, height: ArrayLike = 0.5):
+        self.centre = jnp.asarray(centre, dtype=float).reshape(2)
+        self.top, self.radius = jnp.asarray(top, dtype=float), jnp.asarray(radius, dtype=float)
+        self.rim, self.height = jnp.asarray(rim, dtype=float), jnp.asarray(height, dtype=float)
+
+    def signed_distance(self, x):
+        # Rounded cylinder: a cylinder shrunk by `rim`, then inflated by `rim`.
+        r = jnp.linalg.norm(x[:, :2] - self.centre, axis=-1)
+        half = 0.5 * self.height
+        z = x[:, 2] - (self.top - half)
+        q = jnp.stack([r - (self.radius - self.rim), jnp.abs(z) - (half - self.rim)], -1)
+        outside = jnp.linalg.norm(jnp.maximum(q, 0.0) + 1e-30, axis=-1)
+        return jnp.minimum(jnp.max(q, axis=-1), 0.0) + outside - self.rim
+
+
+class Contact(eqx.Module):
+    """Penalty contact of all particles with a set of colliders.
+
+    Attributes:
+        colliders: the rigid solids.
+        stiffness: penalty pressure per unit penetration, N/m³ (default 1e6: a 0.2 kg/m²
+            fabric resting on a collider sinks in by about 2 µm).
+        margin: contact offset (half the cloth thickness), m.
+    """
+
+    colliders: tuple[Collider, ...]
+    stiffness: Float[Array, ""]
+    margin: Float[Array, ""]
+
+    def __init__(self, colliders, stiffness: ArrayLike = 1e6, margin: ArrayLike = 5e-4):
+        self.colliders = tuple(colliders)
+        self.stiffness = jnp.asarray(stiffness, dtype=float)
+        self.margin = jnp.asarray(margin, dtype=float)
+
+    def penetration(self, x: Float[Array, "N 3"]) -> Float[Array, " N"]:
+        """Depth of each particle inside the contact margin of any collider, m (≥ 0)."""
+        depth = jnp.zeros(x.shape[0], dtype=x.dtype)
+        width = 0.1 * self.margin
+        for c in self.colliders:
+            depth = depth + width * jax.nn.softplus((self.margin - c.signed_distance(x)) / width)
+        return depth
+
+    def energy(self, x: Float[Array, "N 3"], area: Float[Array, " N"]) -> Float[Array, ""]:
+        """Penalty energy, J, for particles of rest area `area` (m²)."""
+        return 0.5 * self.stiffness * jnp.sum(area * self.penetration(x) ** 2)
+
+    def tangent_stiffness(self, x: Float[Array, "N 3"], area: Float[Array, " N"]) -> Float[Array, "N 3 3"]:
+        """Per-particle 3×3 tangent stiffness of the penalty (Gauss–Newton: k A ∇p ∇pᵀ), N/m."""
+        def one(xi, ai):
+            g = jax.grad(lambda y: self.penetration(y[None])[0])(xi)
+            return self.stiffness * ai * jnp.outer(g, g)
+
+        return jax.vmap(one)(x, area)

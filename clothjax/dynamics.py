@@ -1,0 +1,163 @@
+"""Cloth dynamics as a pure JAX ODE integrated with diffrax.
+
+The state is y = (x, v) of the free particles; the vector field is
+ẋ = v, v̇ = M⁻¹ f(x, v) with f = −∇E(x) (elastic, gravity, contact, springs) minus
+mass-proportional damping and spring dashpots. Any diffrax solver integrates it
+(`diffrax.Tsit5` with adaptive steps for accuracy); `SymplecticEuler` is the cloth
+simulators' semi-implicit Euler (v₁ = v₀ + h a(x₀, v₀), x₁ = x₀ + h v₁), optionally with
+Provot's over-elongation correction after each step.
+
+Explicit steps must resolve the stiffest spring: `stable_time_step` estimates the limit.
+For static drapes use `settle`, which needs tens of Newton steps instead of 10⁵ time steps.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .banded import BandedLayout
+from .constraints import limit_elongation
+from .fabric import Fabric
+from .scene import Scene
+
+
+def vector_field(t, y, args):
+    """dy/dt for y = (x, v) of the free particles; args = (scene, fabric)."""
+    scene, fabric = args
+    q, v = y
+    x = scene.expand(q)
+    v_all = jnp.zeros_like(x).at[scene.free].set(v)
+    f = scene.forces(x, v_all, fabric)[scene.free]
+    return v, f / scene.mass(fabric)[scene.free][:, None]
+
+
+def cloth_term() -> diffrax.ODETerm:
+    """The cloth ODE as a diffrax term (args = (scene, fabric))."""
+    return diffrax.ODETerm(vector_field)
+
+
+class SymplecticEuler(diffrax.AbstractSolver):
+    """Semi-implicit Euler for y = (x, v): v₁ = v₀ + h a(x₀, v₀), then x₁ = x₀ + h v₁.
+
+    Symplectic for conservative forces (bounded energy error, no drift). With
+    `max_strain`, each step then applies Provot's correction: edges stretched by more than
+    max_strain are shortened back (`iterations` Jacobi sweeps) and the velocities are
+    recomputed from the corrected positions.
+    """
+
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+    max_strain: float | None = None
+    iterations: int = 4
+
+    def order(self, terms):
+        return 1
+
+    def init(self, terms, t0, t1, y0, args):
+        return None
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del solver_state, made_jump
+        q0, v0 = y0
+        h = t1 - t0
+        _, a0 = terms.vf(t0, y0, args)
+        v1 = v0 + h * a0
+        q1 = q0 + h * v1
+        if self.max_strain is not None:
+            scene = args[0]
+            x1 = limit_elongation(scene.expand(q1), scene.edges, scene.edge_rest, scene.held,
+                                  self.max_strain, self.iterations)
+            q1 = x1[scene.free]
+            v1 = (q1 - q0) / h
+        y1 = (q1, v1)
+        return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+
+class Trajectory(eqx.Module):
+    """Result of `simulate`: saved times (T,), positions and velocities (T, N, 3) of all
+    particles (held ones included), SI units."""
+
+    ts: Float[Array, " T"]
+    positions: Float[Array, "T N 3"]
+    velocities: Float[Array, "T N 3"]
+
+
+def stable_time_step(scene: Scene, fabric: Fabric) -> Float[Array, ""]:
+    """A conservative explicit time-step limit, s: 2 / ω_max with ω_max² bounded by the
+    Gershgorin row sums of M⁻¹K at the start shape."""
+    layout: BandedLayout = scene.layout
+    band = jnp.abs(layout.band(scene.tangent_stiffness(scene.positions, fabric)))
+    n = layout.n_dof
+    rows = band[0]
+    for d in range(1, layout.bandwidth + 1):
+        rows = rows.at[d:].add(band[d, : n - d]).at[: n - d].add(band[d, : n - d])
+    m = jnp.repeat(scene.mass(fabric)[scene.free], 3)
+    return 2.0 / jnp.sqrt(jnp.max(rows / m))
+
+
+def simulate(
+    scene: Scene,
+    fabric: Fabric,
+    t1: float,
+    *,
+    dt: float,
+    solver: diffrax.AbstractSolver | None = None,
+    saveat: diffrax.SaveAt | None = None,
+    x0: Float[Array, "N 3"] | None = None,
+    v0: Float[Array, "N 3"] | None = None,
+    stepsize_controller: diffrax.AbstractStepSizeController = diffrax.ConstantStepSize(),
+    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
+    max_steps: int | None = 1_000_000,
+    max_speed: float = 100.0,
+    throw: bool = True,
+) -> Trajectory:
+    """Integrate the cloth from t = 0 to t1 (s) with diffrax.
+
+    Args:
+        scene, fabric: the cloth (held particles stay at `scene.positions`).
+        t1: end time, s.
+        dt: (initial) step, s.
+        solver: a diffrax solver (default `SymplecticEuler()`).
+        saveat: what to save (default: the final state).
+        x0, v0: (N, 3) start positions and velocities (default: scene.positions, rest).
+        adjoint: how gradients flow through the solve (diffrax adjoints).
+        max_speed: a particle faster than this (m/s) means the integration blew up.
+
+    Differentiable (jax.grad) through the solve with respect to fabric and scene.
+    """
+    solver = SymplecticEuler() if solver is None else solver
+    saveat = diffrax.SaveAt(t1=True) if saveat is None else saveat
+    x_start = scene.positions if x0 is None else jnp.asarray(x0, dtype=scene.positions.dtype)
+    v_start = jnp.zeros_like(x_start) if v0 is None else jnp.asarray(v0, dtype=x_start.dtype)
+    y0 = (x_start[scene.free], v_start[scene.free])
+    sol = diffrax.diffeqsolve(
+        cloth_term(), solver, t0=0.0, t1=t1, dt0=dt, y0=y0, args=(scene, fabric), saveat=saveat,
+        stepsize_controller=stepsize_controller, adjoint=adjoint, max_steps=max_steps, throw=throw,
+    )
+    q, v = sol.ys
+    if throw:
+        bad = ~jnp.all(jnp.isfinite(q)) | (jnp.max(jnp.abs(v)) > max_speed)
+        q = eqx.error_if(
+            q, bad,
+            "simulate blew up (NaN positions or particles faster than max_speed): the time step is "
+            "too large for the stiffest spring; use dt <= clothjax.stable_time_step(scene, fabric), "
+            "an adaptive solver (diffrax.Tsit5 with a PIDController), or settle() for a static drape",
+        )
+    expand = jax.vmap(scene.expand)
+    positions = expand(q)
+    velocities = jax.vmap(lambda w: jnp.zeros_like(scene.positions).at[scene.free].set(w))(v)
+    return Trajectory(sol.ts, positions, velocities)
+
+
+def total_energy(scene: Scene, fabric: Fabric, x: Float[Array, "N 3"], v: Float[Array, "N 3"]) -> Float[Array, ""]:
+    """Kinetic + potential energy of a state, J."""
+    return 0.5 * jnp.sum(scene.mass(fabric)[:, None] * v**2) + scene.potential_energy(x, fabric)

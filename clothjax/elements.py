@@ -1,0 +1,353 @@
+"""Energies written per element, in the jax-md style: forces are `-jax.grad` of the energy.
+
+An element set holds E elements that each couple k particles. Its leaves all have a leading
+axis E, so one element is the same module with that axis removed and the energy of the
+set is `vmap` of the element energy. The same per-element function gives the element
+Hessians (E, 3k, 3k) that the equilibrium solver assembles.
+
+The three spring sets of the improved mass-spring model are derived here from a `Cloth`
+and a `Fabric`:
+
+- `StretchShear`: per triangle, a warp spring, a weft spring and a shear spring. The warp
+  (weft) spring measures the stretch of the warp (weft) thread through the triangle,
+  |∂x/∂w| − 1, the shear spring the cosine of the angle between the two threads. With
+  energy density ½(S_w ε_w² + S_f ε_f² + G γ²) times the rest area, the spring constants
+  follow from the fabric's N/m values and the rest geometry, so the membrane is the same at
+  any mesh size.
+- `Bending`: per triangle, a bend "spring" on a six-particle stencil (the triangle and the
+  three particles across its edges). The stencil gives the curvature tensor of the cloth
+  in the grain frame, exact for quadratic surfaces; energy density
+  ½(B_w κ_ww² + B_f κ_ff² + 2√(B_w B_f) κ_wf²) times the rest area.
+- `Springs`: explicit pair springs k(|x_j − x_i| − l₀) with dashpots (seams, user springs).
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .fabric import Fabric
+from .mesh import Cloth, MeshError
+
+
+class AbstractElements(eqx.Module):
+    """A set of E elements, each coupling k particles.
+
+    Subclasses hold per-element arrays (leading axis E) and define `local_energy` for a
+    single element (the same module without the E axis).
+    """
+
+    index: eqx.AbstractVar[Int[Array, "E k"]]
+
+    @abc.abstractmethod
+    def local_energy(self, x: Float[Array, "k 3"], fabric: Fabric) -> Float[Array, ""]:
+        """Energy of one element, J, given the positions of its k particles, m."""
+
+    @property
+    def size(self) -> int:
+        return self.index.shape[0]
+
+    def energies(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, " E"]:
+        """Energy of every element, J."""
+        return jax.vmap(type(self).local_energy, in_axes=(0, 0, None))(self, x[self.index], fabric)
+
+    def energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
+        """Total energy of the set, J."""
+        return jnp.sum(self.energies(x, fabric))
+
+    def tangent_stiffness(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, "E 3k 3k"]:
+        """Per-element tangent stiffness (E, 3k, 3k), N/m: a positive semi-definite
+        approximation of each element's Hessian (the exact Hessian here; subclasses whose
+        Hessian can be indefinite drop the destabilising terms)."""
+        k = self.index.shape[-1]
+
+        def one(element, xe):
+            return jax.hessian(lambda y: element.local_energy(y.reshape(k, 3), fabric))(xe.reshape(-1))
+
+        return jax.vmap(one)(self, x[self.index])
+
+
+def _stretch_hessian(d: Float[Array, "3"], rest: Float[Array, ""]) -> Float[Array, "3 3"]:
+    """Hessian of ½(|d| − rest)² in d, with the compressive (negative) part dropped.
+
+    The exact Hessian is n nᵀ + (1 − rest/|d|)(I − n nᵀ): the transverse term stiffens a
+    stretched spring (kept) and is negative for a compressed one (dropped, as it makes the
+    tangent stiffness indefinite and a compressed cloth buckles instead)."""
+    length = jnp.linalg.norm(d)
+    n = d / length
+    outer = jnp.outer(n, n)
+    return outer + jnp.maximum(1.0 - rest / length, 0.0) * (jnp.eye(3) - outer)
+
+
+def _inverse_sym3(m: Float[Array, "E 3 3"]) -> Float[Array, "E 3 3"]:
+    """Inverse of a batch of symmetric 3×3 matrices by the adjugate."""
+    a, b, c = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    d, e, f = m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A + b * B + c * C
+    adj = jnp.stack([jnp.stack([A, B, C], -1), jnp.stack([B, D, E], -1), jnp.stack([C, E, F], -1)], -2)
+    return adj / det[:, None, None]
+
+
+def _active_faces(cloth: Cloth, held: np.ndarray) -> np.ndarray:
+    """Faces with at least one free particle: a fully held face has constant energy."""
+    return np.nonzero(~held[cloth.faces].all(1))[0]
+
+
+class StretchShear(AbstractElements):
+    """Warp, weft and shear springs of each triangle (the cloth's membrane).
+
+    Attributes:
+        index: (E, 3) particles of each triangle.
+        rest_inverse: (E, 2, 2) inverse of the rest edge matrix in the grain frame, 1/m:
+            [x₁ − x₀, x₂ − x₀] @ rest_inverse = [∂x/∂w, ∂x/∂f] (warp, weft thread tangents).
+        area: (E,) rest area, m².
+    """
+
+    index: Int[Array, "E 3"]
+    rest_inverse: Float[Array, "E 2 2"]
+    area: Float[Array, " E"]
+
+    def local_energy(self, x, fabric):
+        tangents = jnp.stack([x[1] - x[0], x[2] - x[0]], axis=-1) @ self.rest_inverse
+        warp, weft = tangents[:, 0], tangents[:, 1]
+        lw, lf = jnp.linalg.norm(warp), jnp.linalg.norm(weft)
+        shear = jnp.dot(warp, weft) / (lw * lf)
+        s_warp, s_weft = fabric.stretch[0], fabric.stretch[1]
+        return 0.5 * self.area * (s_warp * (lw - 1) ** 2 + s_weft * (lf - 1) ** 2 + fabric.shear * shear**2)
+
+    def thread_strains(self, x: Float[Array, "N 3"]) -> Float[Array, "E 2"]:
+        """Warp and weft thread strains of each triangle (|∂x/∂w| − 1, |∂x/∂f| − 1)."""
+        xe = x[self.index]
+        tangents = jnp.stack([xe[:, 1] - xe[:, 0], xe[:, 2] - xe[:, 0]], axis=-1) @ self.rest_inverse
+        return jnp.linalg.norm(tangents, axis=1) - 1.0
+
+    def tangent_stiffness(self, x, fabric):
+        # Warp/weft springs: clamped spring Hessians; shear spring: Gauss–Newton term.
+        def one(element, xe):
+            r = element.rest_inverse
+            weights = jnp.stack([-r[0] - r[1], r[0], r[1]])  # (3 particles, 2 threads)
+            tangents = weights.T @ xe  # (2, 3): warp, weft thread tangents
+            grad_shear = jax.grad(
+                lambda t: jnp.dot(t[0], t[1]) / (jnp.linalg.norm(t[0]) * jnp.linalg.norm(t[1]))
+            )(tangents)  # (2, 3)
+            h = 0.0
+            for a, s_thread in enumerate((fabric.stretch[0], fabric.stretch[1])):
+                h = h + s_thread * jnp.kron(jnp.outer(weights[:, a], weights[:, a]),
+                                            _stretch_hessian(tangents[a], 1.0))
+            g = (weights @ grad_shear).reshape(-1)  # d(shear)/d(positions), (9,)
+            return element.area * (h + fabric.shear * jnp.outer(g, g))
+
+        return jax.vmap(one)(self, x[self.index])
+
+    @classmethod
+    def build(cls, cloth: Cloth, held: np.ndarray) -> "StretchShear":
+        keep = _active_faces(cloth, held)
+        p = cloth.grain_coordinates()[keep]
+        rest = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], axis=-1)
+        return cls(
+            index=jnp.asarray(cloth.faces[keep]),
+            rest_inverse=jnp.asarray(np.linalg.inv(rest)),
+            area=jnp.asarray(0.5 * np.abs(np.linalg.det(rest))),
+        )
+
+
+class Bending(AbstractElements):
+    """Bend springs: the curvature of the cloth from six-particle stencils.
+
+    For each triangle T, the quadratic q(w, f) that takes the particle values at T's three
+    vertices and satisfies one condition per edge gives the curvature tensor
+    κ = (∂²q/∂w², ∂²q/∂w∂f, ∂²q/∂f²) of each coordinate of x, linear in the positions:
+
+    - interior edge: q takes the value of the particle across the edge;
+    - clamped edge (the triangle across is held, e.g. in the cantilever clamp or under the
+      Cusick top disc): q's slope across the edge equals the slope of that held triangle.
+      Treating such an edge like an interior one would fit a parabola through the clamp and
+      halve the curvature at the clamp (a first-order error in the drape);
+    - free edge: the slope across the edge is free and the energy is minimised over it,
+      which is the natural (moment-free) condition of a free edge.
+
+    The energy ½ Σ_T A_T Σ_xyz (B_w κ_ww² + 2√(B_w B_f) κ_wf² + B_f κ_ff²) is quadratic in
+    the positions, invariant under rigid motions, zero for any flat state, and exact for
+    isometric bending of the continuum plate (Poisson ratio 0, Huber's twist rigidity
+    √(B_w B_f)), so a strip in cylindrical bending is a discrete elastica of second order.
+
+    Attributes:
+        index: (E, 6) the triangle's vertices, then the particle across each edge (for a
+            free edge: a placeholder with zero weight).
+        curvature: (E, 3, 6) weights giving (κ_ww, κ_wf, κ_ff) from the six values, 1/m².
+        free: (E, 3, 3) how the free slope of each free edge enters κ, 1/m (zero columns for
+            other edges).
+        is_free: (E, 3) which edges are free.
+        area: (E,) rest area, m².
+    """
+
+    index: Int[Array, "E 6"]
+    curvature: Float[Array, "E 3 6"]
+    free: Float[Array, "E 3 3"]
+    is_free: Bool[Array, "E 3"]
+    area: Float[Array, " E"]
+
+    @staticmethod
+    def curvature_weights(fabric: Fabric) -> Float[Array, "3"]:
+        """Rigidities of (κ_ww, κ_wf, κ_ff): B_w, 2√(B_w B_f), B_f, N·m."""
+        bw, bf = fabric.bend[..., 0], fabric.bend[..., 1]
+        return jnp.stack([bw, 2.0 * jnp.sqrt(bw * bf), bf], -1)
+
+    def stencils(self, fabric: Fabric) -> Float[Array, "E 3 6"]:
+        """Curvature weights of every element after minimising over its free edge slopes.
+
+        κ = A y + B t with t the free slopes; the minimiser of κᵀWκ over t gives
+        κ = (A − B (BᵀWB)⁻¹ BᵀW A) y. Written out for 3×3 blocks (batched small solves
+        are slow on CPU)."""
+        w = self.curvature_weights(fabric)
+        a, b = self.curvature, self.free
+        wb = w[:, None] * b  # W B, (E, 3, 3)
+        m = jnp.einsum("eai,eaj->eij", b, wb) + jax.vmap(jnp.diag)(jnp.where(self.is_free, 0.0, 1.0))
+        return a - jnp.einsum("eai,eij,ebj,ebk->eak", b, _inverse_sym3(m), wb, a)
+
+    def _element_energies(self, xe: Float[Array, "E 6 3"], fabric: Fabric) -> Float[Array, " E"]:
+        kappa = jnp.einsum("eak,ekc->eac", self.stencils(fabric), xe)
+        return 0.5 * self.area * jnp.einsum("a,eac->e", self.curvature_weights(fabric), kappa**2)
+
+    def local_energy(self, x, fabric):
+        one = jax.tree.map(lambda leaf: leaf[None], self)
+        return one._element_energies(x[None], fabric)[0]
+
+    def energies(self, x, fabric):
+        return self._element_energies(x[self.index], fabric)
+
+    def energy(self, x, fabric):
+        return jnp.sum(self.energies(x, fabric))
+
+    def tangent_stiffness(self, x, fabric):
+        # The energy is quadratic: Hessian = A (Sᵀ W S) ⊗ I₃, independent of x.
+        s = self.stencils(fabric)
+        q = self.area[:, None, None] * jnp.einsum("eak,a,eal->ekl", s, self.curvature_weights(fabric), s)
+        return jnp.einsum("ekl,cd->ekcld", q, jnp.eye(3)).reshape(q.shape[0], 18, 18)
+
+    @classmethod
+    def build(cls, cloth: Cloth, held: np.ndarray) -> "Bending":
+        faces, uv = cloth.faces, cloth.uv
+        face_held = held[faces].all(1)
+        keep = _active_faces(cloth, held)
+        tri = faces[keep]
+        neighbours = cloth.edge_neighbours()[keep]  # (E, 3, 2)
+        nface, nlocal = neighbours[..., 0], neighbours[..., 1]
+        kind = np.where(nface < 0, 0, np.where(face_held[np.maximum(nface, 0)], 1, 2))  # free/clamped/interior
+        flap = np.where(nface < 0, tri[:, :1], faces[np.maximum(nface, 0), np.maximum(nlocal, 0)])
+
+        c, s = np.cos(cloth.grain[keep]), np.sin(cloth.grain[keep])
+
+        def frame(points):  # (E, ..., 2) uv -> each face's grain frame
+            u, v = points[..., 0], points[..., 1]
+            cc, ss = c.reshape((-1,) + (1,) * (u.ndim - 1)), s.reshape((-1,) + (1,) * (u.ndim - 1))
+            return np.stack([cc * u + ss * v, -ss * u + cc * v], -1)
+
+        p, pf = frame(uv[tri]), frame(uv[flap])
+        centre = p.mean(1, keepdims=True)
+        area = 0.5 * np.abs(np.cross(np.pad(p[:, 1] - p[:, 0], ((0, 0), (0, 1))),
+                                     np.pad(p[:, 2] - p[:, 0], ((0, 0), (0, 1))))[:, 2])
+        ell = np.sqrt(area)[:, None, None]
+
+        def value_rows(points):  # q at points, in the scaled monomial basis
+            d = (points - centre) / ell
+            return np.stack([np.ones_like(d[..., 0]), d[..., 0], d[..., 1],
+                             0.5 * d[..., 0] ** 2, d[..., 0] * d[..., 1], 0.5 * d[..., 1] ** 2], -1)
+
+        i_loc, j_loc = np.array([1, 2, 0]), np.array([2, 0, 1])  # endpoints of edge k
+        pi, pj = p[:, i_loc], p[:, j_loc]
+        edge = pj - pi
+        normal = np.stack([edge[..., 1], -edge[..., 0]], -1) / np.linalg.norm(edge, axis=-1, keepdims=True)
+        d_mid = (0.5 * (pi + pj) - centre) / ell
+        n0, n1 = normal[..., 0], normal[..., 1]
+        zero = np.zeros_like(n0)
+        slope_rows = np.stack([zero, n0, n1, n0 * d_mid[..., 0], n0 * d_mid[..., 1] + n1 * d_mid[..., 0],
+                               n1 * d_mid[..., 1]], -1) / ell
+
+        E = len(keep)
+        M = np.zeros((E, 6, 6))
+        M[:, :3] = value_rows(p)
+        M[:, 3:] = np.where((kind == 2)[..., None], value_rows(pf), slope_rows)
+        R = np.zeros((E, 6, 6))
+        R[:, np.arange(3), np.arange(3)] = 1.0
+        rows = np.arange(3) + 3
+        R[:, rows, rows] = (kind == 2)
+        # clamped edge: slope of the held neighbour's linear interpolant on (i, j, flap)
+        rest = np.stack([pj - pi, pf - pi], -1)  # (E, 3, 2, 2), columns
+        clamped = kind == 1
+        safe = np.where(clamped[..., None, None], rest, np.eye(2))
+        grad = np.linalg.inv(safe)  # rows: gradients of the barycentric functions of j, flap
+        gj, gf = grad[..., 0, :], grad[..., 1, :]
+        gi = -gj - gf
+        for k in range(3):
+            w = clamped[:, k]
+            R[w, 3 + k, i_loc[k]] += np.sum(gi[w, k] * normal[w, k], -1)
+            R[w, 3 + k, j_loc[k]] += np.sum(gj[w, k] * normal[w, k], -1)
+            R[w, 3 + k, 3 + k] += np.sum(gf[w, k] * normal[w, k], -1)
+        free_rhs = np.zeros((E, 6, 3))
+        free_rhs[:, rows, np.arange(3)] = kind == 0
+
+        cond = np.linalg.cond(M)
+        if not np.all(cond < 1e10):
+            bad = keep[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))]
+            raise MeshError(f"degenerate bending stencil at triangle {int(bad)} (badly shaped or folded mesh)")
+        Minv = np.linalg.inv(M)
+        scale = 1.0 / ell**2
+        return cls(
+            index=jnp.asarray(np.concatenate([tri, flap], 1)),
+            curvature=jnp.asarray((Minv @ R)[:, 3:] * scale),
+            free=jnp.asarray((Minv @ free_rhs)[:, 3:] * scale),
+            is_free=jnp.asarray(kind == 0),
+            area=jnp.asarray(area),
+        )
+
+
+class Springs(AbstractElements):
+    """Explicit pair springs with dashpots: seams, user springs, classic mass-spring nets.
+
+    Force on particle j: −k (l − l₀) d − c ((v_j − v_i)·d) d, with d the unit vector i→j.
+
+    Attributes:
+        index: (E, 2) particle pairs.
+        rest: (E,) rest lengths, m.
+        stiffness: (E,) spring constants, N/m.
+        damping: (E,) dashpot constants, N·s/m.
+    """
+
+    index: Int[Array, "E 2"]
+    rest: Float[Array, " E"]
+    stiffness: Float[Array, " E"]
+    damping: Float[Array, " E"]
+
+    def __init__(self, index, rest, stiffness, damping=0.0):
+        self.index = jnp.asarray(index, dtype=jnp.int32).reshape(-1, 2)
+        n = self.index.shape[0]
+        self.rest = jnp.broadcast_to(jnp.asarray(rest, dtype=float), (n,))
+        self.stiffness = jnp.broadcast_to(jnp.asarray(stiffness, dtype=float), (n,))
+        self.damping = jnp.broadcast_to(jnp.asarray(damping, dtype=float), (n,))
+
+    def local_energy(self, x, fabric):
+        length = jnp.linalg.norm(x[1] - x[0])
+        return 0.5 * self.stiffness * (length - self.rest) ** 2
+
+    def tangent_stiffness(self, x, fabric):
+        def one(element, xe):
+            k = element.stiffness * _stretch_hessian(xe[1] - xe[0], element.rest)
+            return jnp.block([[k, -k], [-k, k]])
+
+        return jax.vmap(one)(self, x[self.index])
+
+    def damping_forces(self, x: Float[Array, "N 3"], v: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
+        """Dashpot forces on every particle, N."""
+        i, j = self.index[:, 0], self.index[:, 1]
+        d = x[j] - x[i]
+        d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+        f = (self.damping * jnp.sum((v[j] - v[i]) * d, axis=1))[:, None] * d
+        return jnp.zeros_like(x).at[i].add(f).at[j].add(-f)

@@ -1,0 +1,335 @@
+"""Standard laboratory drape tests: the cantilever strip and the Cusick drape meter.
+
+Conventions (a contract that checks rely on): z is up, gravity is −z (9.80665 m/s²),
+lengths are in metres.
+
+- `cantilever`: a strip whose rest state is x = u, y = v, z = 0 with u ∈ [−clamp, length],
+  v ∈ [0, width]; particles with u ≤ 0 are held flat (the clamp edge is the row u = 0 at
+  x = 0, z = 0) and the strip hangs under gravity. `direction` says which grain runs along
+  the strip (Peirce's test, BS 3356 / ASTM D1388).
+- `cusick`: a circular specimen centred on a horizontal support disc whose top is z = 0
+  (uv centred on the origin), clamped between the support and an equal top disc as in the
+  drape meter (BS 5058 / ISO 9073-9), draping over the rim.
+
+Every function works under `jax.jit`, `jax.grad` and `jax.vmap` over the fabric: a batch
+of 64 fabrics is `jax.vmap(lambda f: lab.cusick(f))(fabrics)`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jaxtyping import Array, Float
+
+from . import mesh
+from .contact import SupportDisc
+from .drape import Drape
+from .fabric import GRAVITY, Fabric
+from .scene import Scene
+from .solve import settle
+
+CANTILEVER_SPACING = 0.005
+"""Default particle spacing of the cantilever strip, m."""
+
+CUSICK_SPACING = 0.006
+"""Default particle spacing of the Cusick specimen, m (2,389 particles for 30 cm)."""
+
+GRAINS = {"warp": 0.0, "weft": math.pi / 2, "bias": math.pi / 4}
+
+CONTACT_MARGIN = 5e-4
+"""Half the cloth thickness, m: how far the mid-surface stays from colliders."""
+
+
+def _length(value, name: str) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a length in metres, got {value!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive length in metres, got {value}")
+    return value
+
+
+def _drape(scene: Scene, cloth: mesh.Cloth, fabric: Fabric, eq, kind: str, geometry: dict) -> Drape:
+    return Drape(
+        positions=eq.positions, faces=jnp.asarray(cloth.faces), uv=jnp.asarray(cloth.uv), fabric=fabric,
+        held=scene.held, steps=eq.steps, residual=eq.residual, converged=eq.converged,
+        kind=kind, geometry=tuple(sorted(geometry.items())),
+    )
+
+
+# ------------------------------------------------------------------------------ cantilever
+@functools.lru_cache(maxsize=64)
+def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str = "warp",
+                     resolution: float | None = None) -> tuple[mesh.Cloth, Scene]:
+    """The cloth and scene of the cantilever test (built once per geometry, then cached)."""
+    length, width = _length(length, "length"), _length(width, "width")
+    if direction not in GRAINS:
+        raise ValueError(f"direction must be one of {', '.join(GRAINS)}, got {direction!r}")
+    h = _length(CANTILEVER_SPACING if resolution is None else resolution, "resolution")
+    if h > length / 2:
+        raise ValueError(f"resolution {h} m is too coarse for a {length} m strip (need at least 2 elements)")
+    n_u = max(2, round(length / h))
+    h_u = length / n_u
+    u = np.arange(-1, n_u + 1) * h_u  # one clamped cell column: u ∈ [−h_u, 0]
+    v = np.linspace(0.0, width, max(1, round(width / h)) + 1)
+    cloth = mesh.grid(u, v, GRAINS[direction])
+    held = cloth.uv[:, 0] <= 1e-9 * h_u
+    return cloth, Scene.build(cloth, held=held)
+
+
+@functools.partial(jax.jit, static_argnames=("n", "continuation", "newton"))
+def heavy_elastica(gamma: Float[Array, ""], n: int = 48, continuation: int = 12, newton: int = 4):
+    """The heavy elastica: a clamped inextensible strip under its own weight.
+
+    Solves B θ'' = −ρ g (L − s) cos θ, θ(0) = 0, θ'(L) = 0 (θ measured downwards) for
+    Γ = ρ g L³ / B by Newton's method on a discrete strip of n segments, with continuation
+    in Γ. Pure JAX: works under jit/vmap (a batch of Γ).
+
+    Returns:
+        (n + 1, 2) dimensionless node positions (x/L, drop/L) from the clamp to the tip.
+    """
+    ds = 1.0 / n
+    joint = jnp.full(n, ds).at[0].set(0.5 * ds)  # the clamp joint bends over half a segment
+    mass = jnp.full(n, ds).at[-1].set(0.5 * ds)  # nodes 1..n (the tip carries half a segment)
+
+    def energy(theta, g):
+        turn = jnp.diff(theta, prepend=0.0)
+        drop = jnp.cumsum(ds * jnp.sin(theta))
+        return 0.5 * jnp.sum(turn**2 / joint) - g * jnp.sum(mass * drop)
+
+    grad, hess = jax.grad(energy), jax.hessian(energy)
+
+    def stage(k, theta):
+        g = gamma * ((k + 1) / continuation) ** 2
+
+        def step(_, th):
+            return th - jnp.linalg.solve(hess(th, g), grad(th, g))
+
+        return lax.fori_loop(0, newton, step, theta)
+
+    theta = lax.fori_loop(0, continuation, stage, jnp.zeros(n, dtype=jnp.result_type(float)))
+    nodes = jnp.cumsum(ds * jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1), axis=0)
+    return jnp.concatenate([jnp.zeros((1, 2), nodes.dtype), nodes])
+
+
+def strip_rigidity(fabric: Fabric, grain_angle: float) -> Float[Array, ""]:
+    """Bending rigidity of a strip whose length makes `grain_angle` (rad) with the warp,
+    N·m (Huber's orthotropic plate: (√B_w cos²α + √B_f sin²α)²)."""
+    c2, s2 = math.cos(grain_angle) ** 2, math.sin(grain_angle) ** 2
+    return (jnp.sqrt(fabric.bend[..., 0]) * c2 + jnp.sqrt(fabric.bend[..., 1]) * s2) ** 2
+
+
+def cantilever_start(cloth: mesh.Cloth, fabric: Fabric, length: float, grain_angle: float) -> Array:
+    """Start shape of the cantilever solve: every cross-section placed on the heavy
+    elastica of the strip (`heavy_elastica`), so Newton only corrects the plate effects.
+    Starting flat, it would need several times more steps to rotate the strip down."""
+    gamma = fabric.density * GRAVITY * length**3 / strip_rigidity(fabric, grain_angle)
+    nodes = heavy_elastica(lax.stop_gradient(gamma)) * length
+    u, v = cloth.uv[:, 0], cloth.uv[:, 1]
+    s = np.linspace(0.0, length, nodes.shape[0])
+    x = jnp.where(u > 0, jnp.interp(u, s, nodes[:, 0]), u)
+    z = jnp.where(u > 0, -jnp.interp(u, s, nodes[:, 1]), 0.0)
+    return jnp.stack([x, jnp.asarray(v), z], -1)
+
+
+def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direction: str = "warp",
+               resolution: float | None = None, *, rtol: float = 1e-9, max_steps: int = 400,
+               throw: bool = True, progress=None) -> Drape:
+    """A fabric strip clamped at one end and hanging under its own weight.
+
+    Args:
+        fabric: the fabric (SI).
+        length: overhang beyond the clamp edge, m.
+        width: strip width, m.
+        direction: grain along the strip: "warp", "weft" or "bias" (45°).
+        resolution: particle spacing, m (default 5 mm).
+        rtol, max_steps, throw, progress: passed to `settle`.
+    """
+    cloth, scene = cantilever_scene(length, width, direction, resolution)
+    x0 = cantilever_start(cloth, fabric, float(length), GRAINS[direction])
+    eq = settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
+    geometry = {"length": float(length), "width": float(width), "grain_angle": GRAINS[direction]}
+    return _drape(scene, cloth, fabric, eq, "cantilever", geometry)
+
+
+def _tip(drape: Drape) -> Float[Array, "3"]:
+    """Mean position of the free end (the particles at the largest u)."""
+    u = drape.uv[..., 0]
+    w = (u >= jnp.max(u, axis=-1, keepdims=True) - 1e-9).astype(drape.positions.dtype)
+    return jnp.sum(w[..., None] * drape.positions, axis=-2) / jnp.sum(w, axis=-1)[..., None]
+
+
+def chord_angle(drape: Drape) -> Float[Array, ""]:
+    """Angle between the horizontal and the chord from the clamp edge to the tip, degrees."""
+    tip = _tip(drape)
+    return jnp.degrees(jnp.arctan2(-tip[..., 2], tip[..., 0]))
+
+
+def tip_drop(drape: Drape) -> Float[Array, ""]:
+    """Vertical drop of the strip's free end below the clamp, m."""
+    return -_tip(drape)[..., 2]
+
+
+def bending_length(drape: Drape) -> Float[Array, ""]:
+    """Bending length c from the chord angle θ by Peirce's formula (ASTM D1388):
+    c = L (cos(θ/2) / (8 tan θ))^(1/3), m. At θ = 41.5° this is c ≈ L/2."""
+    theta = jnp.radians(chord_angle(drape))
+    length = drape.geometry_dict()["length"]
+    return length * (jnp.cos(theta / 2) / (8 * jnp.tan(theta))) ** (1.0 / 3.0)
+
+
+# ------------------------------------------------------------------------------ Cusick
+@functools.lru_cache(maxsize=64)
+def cusick_scene(specimen_diameter: float = 0.30, support_diameter: float = 0.18,
+                 resolution: float | None = None, rotation: float = 0.0) -> tuple[mesh.Cloth, Scene]:
+    """The cloth and scene of the Cusick test (built once per geometry, then cached)."""
+    R = _length(specimen_diameter, "specimen_diameter") / 2
+    Rs = _length(support_diameter, "support_diameter") / 2
+    if not Rs < R:
+        raise ValueError(f"the support disc ({2 * Rs} m) must be smaller than the specimen ({2 * R} m)")
+    h = _length(CUSICK_SPACING if resolution is None else resolution, "resolution")
+    if h > (R - Rs) / 2:
+        raise ValueError(f"resolution {h} m is too coarse for a {R - Rs:.3f} m overhang (need at least 2 rings)")
+    cloth = mesh.disc(R, h, rings=(Rs,), rotation=rotation)
+    held = np.linalg.norm(cloth.uv, axis=1) <= Rs * (1 + 1e-9)
+    # The cloth's mid-surface lies half a thickness (the contact margin) above the disc
+    # and outside its rim: the clamped cloth just touches the support, and the support
+    # only pushes cloth that folds back under it.
+    margin = CONTACT_MARGIN
+    support = SupportDisc(Rs - margin, top=-margin, rim=1e-3)
+    return cloth, Scene.build(cloth, held=held, colliders=(support,), contact_margin=margin)
+
+
+def cusick_start(cloth: mesh.Cloth, specimen_radius: float, support_radius: float, seed: int,
+                 droop: float = 0.5, amplitude: float = 1e-3) -> np.ndarray:
+    """Start shape of the Cusick solve: the overhang bent down along an arc through `droop`
+    radians, plus a seeded random ripple of 3 to 12 waves around the rim.
+
+    A perfectly symmetric start can stall on the unstable axisymmetric drape; the ripple
+    (RMS `amplitude` m at the hem) deliberately breaks the symmetry so that folds form.
+    It is a smooth field of the material coordinates drawn from `seed` alone, so the same
+    seed gives the same start at every mesh resolution.
+    """
+    rng = np.random.default_rng(seed)
+    uv = cloth.uv
+    r = np.linalg.norm(uv, axis=1)
+    phi = np.arctan2(uv[:, 1], uv[:, 0])
+    overhang = specimen_radius - support_radius
+    sigma = np.clip(r - support_radius, 0.0, None)
+    a = droop * sigma / overhang
+    along = np.where(a > 0, overhang / droop * np.sin(a), 0.0)
+    down = np.where(a > 0, overhang / droop * (1 - np.cos(a)), 0.0)
+    rho = np.where(r > support_radius, support_radius + along, r)
+    waves = np.arange(3, 13)
+    coeff = rng.normal(size=len(waves)) / np.sqrt(len(waves) / 2)
+    phase = rng.uniform(0, 2 * np.pi, size=len(waves))
+    ripple = (coeff[None] * np.cos(waves[None] * phi[:, None] + phase[None])).sum(1)
+    z = -down - amplitude * (sigma / overhang) ** 2 * ripple
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], 1)
+
+
+def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: float = 0.18,
+           resolution: float | None = None, seed: int = 0, *, rtol: float = 1e-9, max_steps: int = 600,
+           throw: bool = True, progress=None) -> Drape:
+    """The Cusick drape test: a circular specimen clamped on a support disc.
+
+    Args:
+        fabric: the fabric (SI).
+        specimen_diameter: 0.30 m (0.24 or 0.36 m variants).
+        support_diameter: 0.18 m.
+        resolution: particle spacing, m (default 6 mm: 2,389 particles).
+        seed: picks the symmetry-breaking ripple of the start shape (`cusick_start`) and
+            the rotation of the mesh; fold positions, and sometimes their number, depend
+            on it as they do between repeats of the real test.
+        rtol, max_steps, throw, progress: passed to `settle`.
+    """
+    if not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    rotation = float(np.random.default_rng([int(seed), 1]).uniform(0, 2 * np.pi))
+    cloth, scene = cusick_scene(specimen_diameter, support_diameter, resolution, rotation)
+    x0 = cusick_start(cloth, specimen_diameter / 2, support_diameter / 2, int(seed))
+    eq = settle(scene, fabric, jnp.asarray(x0), rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
+    geometry = {"specimen_diameter": float(specimen_diameter), "support_diameter": float(support_diameter)}
+    return _drape(scene, cloth, fabric, eq, "cusick", geometry)
+
+
+def shadow_profile(drape: Drape, n_angles: int = 360) -> tuple[Float[Array, " M"], Float[Array, " M"]]:
+    """Radius r(θ) of the drape's shadow (vertical projection) at n_angles polar angles, m.
+
+    Exact for shadows that are star-shaped about the support axis (as Cusick drapes are):
+    along each ray from the axis, the outermost crossing of a projected mesh edge.
+    Differentiable in the positions (a max over smooth crossings).
+    """
+    xy = drape.positions[..., :2]
+    e = drape.faces[:, jnp.array([[0, 1], [1, 2], [2, 0]])].reshape(-1, 2)
+    p0, d = xy[..., e[:, 0], :], xy[..., e[:, 1], :] - xy[..., e[:, 0], :]
+    theta = jnp.arange(n_angles) * (2 * jnp.pi / n_angles)
+    cross = lambda a, b: a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+    def radius(t):
+        ray = jnp.stack([jnp.cos(t), jnp.sin(t)])
+        den = cross(ray, d)
+        # edges (nearly) along the ray have no single crossing; their end points are
+        # crossings of the neighbouring edges
+        ok = jnp.abs(den) > 1e-9 * jnp.linalg.norm(d, axis=-1)
+        den = jnp.where(ok, den, 1.0)
+        dist, s = cross(p0, d) / den, cross(p0, ray) / den
+        # a ray through a vertex must hit both of its edges despite round-off
+        hit = ok & (s >= -1e-9) & (s <= 1 + 1e-9) & (dist > 0)
+        return jnp.max(jnp.where(hit, dist, 0.0), axis=-1)
+
+    r = lax.map(radius, theta, batch_size=24)
+    return theta, jnp.moveaxis(r, 0, -1)
+
+
+def shadow_area(drape: Drape, n_angles: int = 360) -> Float[Array, ""]:
+    """Area of the drape's shadow, m² (from `shadow_profile`)."""
+    _, r = shadow_profile(drape, n_angles)
+    return 0.5 * jnp.sum(r**2, axis=-1) * (2 * jnp.pi / n_angles)
+
+
+def drape_coefficient(drape: Drape, n_angles: int = 360) -> Float[Array, ""]:
+    """Cusick drape coefficient DC = (A_shadow − A_disc) / (A_specimen − A_disc).
+
+    1 for a fabric that does not drape at all, 0 for one that hangs straight down.
+    Differentiable in the positions."""
+    g = drape.geometry_dict()
+    a_disc = math.pi * (g["support_diameter"] / 2) ** 2
+    a_spec = math.pi * (g["specimen_diameter"] / 2) ** 2
+    return (shadow_area(drape, n_angles) - a_disc) / (a_spec - a_disc)
+
+
+def node_count(drape: Drape, n_angles: int = 360) -> int:
+    """Number of folds (nodes): peaks of the shadow profile standing out by more than 10 %
+    of its range (and 1 mm). Not differentiable (an integer)."""
+    from scipy.signal import find_peaks
+
+    _, r = shadow_profile(drape, n_angles)
+    r = np.asarray(r)
+    if r.ndim != 1:
+        raise ValueError("node_count takes one drape (use drape.unbatch(i) for a batch)")
+    spread = float(r.max() - r.min())
+    if spread < 1e-3:
+        return 0
+    tiled = np.concatenate([r, r, r])
+    peaks, _ = find_peaks(tiled, prominence=max(0.1 * spread, 1e-3))
+    return int(np.sum((peaks >= n_angles) & (peaks < 2 * n_angles)))
+
+
+def measures(drape: Drape) -> dict:
+    """The standard measurements of a lab drape, as plain floats (SI, angles in degrees)."""
+    if drape.kind == "cusick":
+        return {"drape_coefficient": float(drape_coefficient(drape)), "node_count": node_count(drape),
+                "shadow_area_m2": float(shadow_area(drape))}
+    if drape.kind == "cantilever":
+        c = float(bending_length(drape))
+        return {"chord_angle_deg": float(chord_angle(drape)), "tip_drop_m": float(tip_drop(drape)),
+                "bending_length_m": c,
+                "flexural_rigidity_N_m": float(drape.fabric.density) * GRAVITY * c**3}
+    return {}

@@ -1,0 +1,223 @@
+"""Cloth meshes: flat pattern pieces as triangle meshes in material coordinates.
+
+A `Cloth` is the flat pattern: particle material coordinates (u, v) in metres, triangles,
+and the grain direction of each triangle. It is built on the host (NumPy) and is the one
+source of truth from which the spring sets (`StretchShear`, `Bending`), particle areas and
+edges are derived.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import numpy as np
+from jaxtyping import Float, Int
+
+
+class MeshError(ValueError):
+    """A mesh that cannot be simulated (degenerate, non-manifold, malformed)."""
+
+
+class Cloth(eqx.Module):
+    """A flat pattern (one or several pieces) as a triangle mesh.
+
+    Attributes:
+        uv: (N, 2) material coordinates on the flat pattern, m.
+        faces: (F, 3) vertex indices, counter-clockwise in (u, v).
+        grain: (F,) angle of the warp direction in the (u, v) plane, radians (0: warp along u).
+    """
+
+    uv: Float[np.ndarray, "N 2"]
+    faces: Int[np.ndarray, "F 3"]
+    grain: Float[np.ndarray, " F"]
+
+    def __init__(self, uv, faces, grain=0.0):
+        uv = np.asarray(uv, dtype=np.float64)
+        faces = np.asarray(faces)
+        if uv.ndim != 2 or uv.shape[1] != 2:
+            raise MeshError(f"uv must have shape (N, 2), got {uv.shape}")
+        if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] == 0:
+            raise MeshError(f"faces must have shape (F, 3) with F > 0, got {faces.shape}")
+        if not np.issubdtype(faces.dtype, np.integer):
+            raise MeshError(f"faces must be integer indices, got dtype {faces.dtype}")
+        if not np.all(np.isfinite(uv)):
+            raise MeshError("uv contains NaN or infinite coordinates")
+        if faces.min() < 0 or faces.max() >= len(uv):
+            raise MeshError(f"faces index vertices outside 0..{len(uv) - 1}")
+        faces = faces.astype(np.int32)
+        grain = np.broadcast_to(np.asarray(grain, dtype=np.float64), (len(faces),)).copy()
+        if not np.all(np.isfinite(grain)):
+            raise MeshError("grain contains NaN or infinite angles")
+
+        area2 = _signed_area2(uv, faces)
+        scale = np.median(np.abs(area2)) if len(area2) else 0.0
+        if not scale > 0 or np.any(np.abs(area2) <= 1e-10 * scale):
+            bad = int(np.argmin(np.abs(area2)))
+            raise MeshError(f"degenerate (zero-area) triangle {bad}: vertices {faces[bad].tolist()}")
+        flip = area2 < 0
+        faces[flip] = faces[flip][:, [0, 2, 1]]
+        used = np.zeros(len(uv), bool)
+        used[faces.ravel()] = True
+        if not used.all():
+            raise MeshError(f"{int((~used).sum())} vertices belong to no triangle")
+        _check_manifold(faces)
+        self.uv, self.faces, self.grain = uv, faces, grain
+
+    @property
+    def n_particles(self) -> int:
+        return self.uv.shape[0]
+
+    def face_areas(self) -> Float[np.ndarray, " F"]:
+        """Rest area of each triangle, m²."""
+        return 0.5 * _signed_area2(self.uv, self.faces)
+
+    def vertex_areas(self) -> Float[np.ndarray, " N"]:
+        """Lumped rest area of each particle (a third of each adjacent triangle), m²."""
+        out = np.zeros(self.n_particles)
+        np.add.at(out, self.faces.ravel(), np.repeat(self.face_areas() / 3.0, 3))
+        return out
+
+    def edges(self) -> Int[np.ndarray, "E 2"]:
+        """Unique undirected edges (i < j)."""
+        e = np.sort(self.faces[:, [[1, 2], [2, 0], [0, 1]]].reshape(-1, 2), axis=1)
+        return np.unique(e, axis=0)
+
+    def boundary_loops(self) -> list[np.ndarray]:
+        """Boundary vertex loops, each ordered counter-clockwise around its piece."""
+        directed = self.faces[:, [[1, 2], [2, 0], [0, 1]]].reshape(-1, 2)
+        key = np.minimum(directed[:, 0], directed[:, 1]) * self.n_particles + np.maximum(
+            directed[:, 0], directed[:, 1]
+        )
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        boundary = directed[counts[inverse] == 1]
+        nxt = dict(zip(boundary[:, 0].tolist(), boundary[:, 1].tolist()))
+        loops, seen = [], set()
+        for start in boundary[:, 0].tolist():
+            if start in seen:
+                continue
+            loop, v = [], start
+            while v not in seen:
+                seen.add(v)
+                loop.append(v)
+                v = nxt[v]
+            loops.append(np.asarray(loop))
+        return loops
+
+    def edge_neighbours(self) -> Int[np.ndarray, "F 3 2"]:
+        """For each face and local edge k (opposite vertex k): (neighbour face, its local
+        index of the vertex opposite the shared edge), or (-1, -1) on the boundary."""
+        return _edge_neighbours(self.faces, self.n_particles)
+
+    def grain_coordinates(self) -> Float[np.ndarray, "F 3 2"]:
+        """Each face's vertices in its grain frame: (warp, weft) coordinates, m."""
+        c, s = np.cos(self.grain), np.sin(self.grain)
+        p = self.uv[self.faces]
+        return np.stack([c[:, None] * p[..., 0] + s[:, None] * p[..., 1],
+                         -s[:, None] * p[..., 0] + c[:, None] * p[..., 1]], axis=-1)
+
+
+def _signed_area2(uv, faces):
+    p = uv[faces]
+    a, b = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+
+
+def _edge_keys(faces, n):
+    directed = faces[:, [[1, 2], [2, 0], [0, 1]]]  # (F, 3, 2), edge k opposite vertex k
+    lo, hi = directed.min(-1), directed.max(-1)
+    return lo.astype(np.int64) * n + hi
+
+
+def _check_manifold(faces):
+    keys = _edge_keys(faces, int(faces.max()) + 1).ravel()
+    _, counts = np.unique(keys, return_counts=True)
+    if counts.max() > 2:
+        raise MeshError(f"non-manifold mesh: {int((counts > 2).sum())} edges shared by more than two triangles")
+
+
+def _edge_neighbours(faces, n):
+    keys = _edge_keys(faces, n).ravel()
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    out = -np.ones((faces.shape[0] * 3, 2), dtype=np.int32)
+    same = np.nonzero(sk[1:] == sk[:-1])[0]
+    a, b = order[same], order[same + 1]
+    out[a] = np.stack([b // 3, b % 3], 1)
+    out[b] = np.stack([a // 3, a % 3], 1)
+    return out.reshape(-1, 3, 2)
+
+
+# ------------------------------------------------------------------------------ builders
+def grid(u: np.ndarray, v: np.ndarray, grain: float = 0.0) -> Cloth:
+    """A rectangular pattern on the tensor grid u × v (1-D increasing coordinate arrays, m).
+
+    Particle index is i * len(v) + j for (u[i], v[j]); each grid cell is split into two
+    triangles by the same diagonal.
+    """
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    if u.ndim != 1 or v.ndim != 1 or len(u) < 2 or len(v) < 2:
+        raise MeshError("grid needs at least two u and two v coordinates")
+    if np.any(np.diff(u) <= 0) or np.any(np.diff(v) <= 0):
+        raise MeshError("grid coordinates must be strictly increasing")
+    U, V = np.meshgrid(u, v, indexing="ij")
+    idx = np.arange(U.size).reshape(U.shape)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([b, d, c], -1).reshape(-1, 3)])
+    return Cloth(np.stack([U.ravel(), V.ravel()], 1), faces, grain)
+
+
+def rectangle(length: float, width: float, spacing: float, *, grain: float = 0.0) -> Cloth:
+    """A length × width rectangle, u ∈ [0, length], v ∈ [0, width], about `spacing` apart."""
+    _check_spacing(spacing, min(length, width))
+    nu, nv = max(1, round(length / spacing)), max(1, round(width / spacing))
+    return grid(np.linspace(0.0, length, nu + 1), np.linspace(0.0, width, nv + 1), grain)
+
+
+def disc(radius: float, spacing: float, *, rings: tuple[float, ...] = (), rotation: float = 0.0,
+         grain: float = 0.0) -> Cloth:
+    """A disc of the given radius centred on the origin, meshed with concentric rings.
+
+    Particles lie on rings about `spacing` apart (≈ equilateral triangles); every radius in
+    `rings` (e.g. the edge of a support disc) and the rim are rings of the mesh exactly, so
+    lines that matter to the physics are resolved at any resolution. `rotation` turns the
+    ring pattern (radians).
+    """
+    from scipy.spatial import Delaunay
+
+    _check_spacing(spacing, radius)
+    stops = sorted({0.0, float(radius), *[float(r) for r in rings if 0 < r < radius]})
+    radii = [0.0]
+    for r0, r1 in zip(stops[:-1], stops[1:]):
+        n = max(1, round((r1 - r0) / (spacing * math.sqrt(3) / 2)))
+        radii.extend(np.linspace(r0, r1, n + 1)[1:].tolist())
+    points = [np.zeros((1, 2))]
+    for k, r in enumerate(radii[1:], start=1):
+        m = max(6, round(2 * math.pi * r / spacing))
+        phi = rotation + (0.5 * (k % 2)) * 2 * math.pi / m + np.arange(m) * 2 * math.pi / m
+        points.append(r * np.stack([np.cos(phi), np.sin(phi)], 1))
+    uv = np.concatenate(points)
+    faces = Delaunay(uv).simplices
+    # Delaunay can leave slivers between cocircular rim points; drop them.
+    area2 = np.abs(_signed_area2(uv, faces))
+    faces = faces[area2 > 1e-6 * spacing**2]
+    return Cloth(uv, faces, grain)
+
+
+def from_trimesh(mesh, grain: float = 0.0) -> Cloth:
+    """A Cloth from a flat `trimesh.Trimesh` lying in a plane z = const (its x, y become u, v)."""
+    vertices = np.asarray(mesh.vertices, float)
+    if vertices.shape[1] != 3:
+        raise MeshError("trimesh vertices must be 3-D")
+    if np.ptp(vertices[:, 2]) > 1e-9 * max(np.ptp(vertices[:, :2]), 1e-12):
+        raise MeshError("the pattern mesh must be flat (all z equal): clothjax meshes the flat pattern")
+    return Cloth(vertices[:, :2], np.asarray(mesh.faces), grain)
+
+
+def _check_spacing(spacing, size):
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise MeshError(f"resolution (particle spacing) must be a positive length in metres, got {spacing}")
+    if not (np.isfinite(size) and size > 0):
+        raise MeshError(f"pattern size must be a positive length in metres, got {size}")
+    if spacing > size:
+        raise MeshError(f"resolution {spacing} m is coarser than the pattern itself ({size} m)")

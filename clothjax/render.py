@@ -1,0 +1,95 @@
+"""Pictures of drapes (matplotlib, no screen needed)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _figure(width: float, height: float):
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt, plt.figure(figsize=(width, height), dpi=110)
+
+
+def _surface(ax, x, faces, elev, azim, title):
+    from matplotlib import cm
+    from matplotlib.colors import LightSource
+
+    tri = ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=faces, cmap=cm.viridis,
+                          linewidth=0, antialiased=True, shade=True, lightsource=LightSource(315, 45))
+    tri.set_array(x[faces].mean(1)[:, 2])
+    span = np.ptp(x, axis=0).max() / 2
+    centre = (x.max(0) + x.min(0)) / 2
+    for set_lim, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
+        set_lim(c - span, c + span)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x (m)", fontsize=7)
+    ax.set_ylabel("y (m)", fontsize=7)
+    ax.set_zlabel("z (m)", fontsize=7)
+    ax.tick_params(labelsize=6)
+
+
+def _fabric_line(drape) -> str:
+    f = drape.fabric
+    s, b = np.asarray(f.stretch), np.asarray(f.bend)
+    return (f"ρ = {float(f.density):.3g} kg/m²   stretch = {s[0]:.3g}/{s[1]:.3g} N/m   "
+            f"shear = {float(f.shear):.3g} N/m   bend = {b[0]:.3g}/{b[1]:.3g} N·m (warp/weft)")
+
+
+def render(drape, path: str | Path) -> None:
+    """Write a PNG picture of the drape: several views for a Cusick drape, a side view for
+    a cantilever, a perspective view otherwise."""
+    from . import lab
+
+    x, faces = np.asarray(drape.positions), np.asarray(drape.faces)
+    if drape.kind == "cusick":
+        plt, fig = _figure(12, 4.4)
+        g = drape.geometry_dict()
+        theta, r = (np.asarray(a) for a in lab.shadow_profile(drape))
+        m = drape.measures()
+        ax = fig.add_subplot(131)
+        ax.fill(np.r_[r * np.cos(theta), r[0]], np.r_[r * np.sin(theta), 0], color="0.25", label="shadow")
+        t = np.linspace(0, 2 * math.pi, 200)
+        for radius, style, label in ((g["specimen_diameter"] / 2, "--", "specimen"),
+                                     (g["support_diameter"] / 2, "-", "support disc")):
+            ax.plot(radius * np.cos(t), radius * np.sin(t), style, color="tab:orange" if label == "support disc" else "0.5",
+                    lw=1, label=label)
+        ax.set_aspect("equal")
+        ax.set_title(f"shadow: DC = {m['drape_coefficient']:.3f}, {m['node_count']} nodes", fontsize=9)
+        ax.legend(fontsize=6, loc="upper right")
+        ax.tick_params(labelsize=6)
+        _surface(fig.add_subplot(132, projection="3d"), x, faces, 28, -60, "perspective")
+        _surface(fig.add_subplot(133, projection="3d"), x, faces, 0, -90, "side (x–z)")
+    elif drape.kind == "cantilever":
+        plt, fig = _figure(8, 4.6)
+        ax = fig.add_subplot(111)
+        v = np.asarray(drape.uv)[:, 1]
+        middle = np.isclose(v, v[np.argmin(np.abs(v - np.median(v)))])
+        order = np.argsort(np.asarray(drape.uv)[middle, 0])
+        line = x[middle][order]
+        ax.plot(line[:, 0], line[:, 2], "-", color="tab:blue", lw=2, label="strip (centre line)")
+        held = np.asarray(drape.held)[middle][order]
+        ax.plot(line[held, 0], line[held, 2], "-", color="0.2", lw=5, label="clamp")
+        ax.plot([0, line[-1, 0]], [0, line[-1, 2]], ":", color="tab:red", lw=1, label="chord")
+        m = drape.measures()
+        ax.set_title(f"cantilever: chord angle {m['chord_angle_deg']:.2f}°, bending length "
+                     f"{100 * m['bending_length_m']:.2f} cm", fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("z (m)")
+        ax.legend(fontsize=8)
+    else:
+        plt, fig = _figure(6, 5)
+        _surface(fig.add_subplot(111, projection="3d"), x, faces, 25, -60, "drape")
+    fig.text(0.5, 0.01, _fabric_line(drape), ha="center", fontsize=7)
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    fig.savefig(path, format="png")
+    plt.close(fig)

@@ -1,0 +1,317 @@
+"""Static drapes: the equilibrium of the cloth ODE, with gradients by the implicit function theorem.
+
+The steady state of the dynamics M ẍ = f(x, ẋ) has ẋ = 0 and f(x, 0) = −∇E(x) = 0: it is a
+stationary point of the potential energy E. `settle` finds a minimum of E over the free
+particles by a damped, inexact Newton method:
+
+- the tangent stiffness (a positive semi-definite approximation of ∇²E) plus μM is
+  factorised by banded Cholesky (`clothjax.banded`: O(n b²), no dense Jacobian);
+- that factor preconditions a few CG iterations on the exact Hessian + μM (matrix-free
+  Hessian–vector products by `jax.jvp`), which restores Newton's fast local convergence
+  where the tangent stiffness drops compression terms (folding cloth);
+- a line search sets the step length (backtracking, or doubling while the energy falls);
+  the damping μ, like the mass term M/Δt² of an implicit Euler step, takes short,
+  dynamics-like steps from the start shape and shrinks ten-fold after every full step;
+- a factor is reused for the next step while steps are full and well predicted.
+
+Explicit time stepping would need 10⁵+ steps to settle a stiff fabric; this takes tens to a
+few hundred Newton steps (Cusick folds form on the way).
+
+Gradients of the drape with respect to the fabric and the scene come from the implicit
+function theorem at the equilibrium x*: for a loss L(x*), solve H λ = ∂L/∂x with
+H = ∇²E(x*) by lineax CG (matrix-free Hessian–vector products through `jax.jvp`),
+preconditioned by the banded factor of the tangent stiffness at x*, then
+dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentiated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+from jax import lax
+from jaxtyping import Array, Bool, Float, Int
+
+from .banded import cholesky
+from .fabric import Fabric
+from .scene import Scene
+
+
+class Equilibrium(eqx.Module):
+    """Result of `settle`.
+
+    Attributes:
+        positions: (N, 3) particle positions at equilibrium, m.
+        steps: number of Newton steps taken.
+        residual: largest remaining force on a free particle, N.
+        converged: whether the residual met the tolerance.
+    """
+
+    positions: Float[Array, "N 3"]
+    steps: Int[Array, ""]
+    residual: Float[Array, ""]
+    converged: Bool[Array, ""]
+
+
+def _free_energy(q: Float[Array, "n 3"], params: tuple[Scene, Fabric]) -> Float[Array, ""]:
+    scene, fabric = params
+    return scene.potential_energy(scene.expand(q), fabric)
+
+
+def _force_tolerance(scene: Scene, fabric: Fabric, rtol: float) -> Float[Array, ""]:
+    """Force below which a free particle counts as balanced, N.
+
+    rtol × the weight of an average particle (or of 1 N/kg without gravity), but no less
+    than the round-off floor of the membrane forces, ~ ε · stretch · size of the scene."""
+    m = jnp.mean(scene.mass(fabric)[scene.free])
+    g = jnp.linalg.norm(scene.gravity)
+    extent = jnp.max(jnp.abs(scene.positions)) + jnp.sqrt(jnp.sum(scene.area))
+    floor = 100.0 * jnp.finfo(scene.positions.dtype).eps * jnp.max(fabric.stretch) * extent
+    return jnp.maximum(rtol * m * jnp.where(g > 0, g, 1.0), floor)
+
+
+def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcing: float = 1e-2) -> Array:
+    """Preconditioned conjugate gradients for A x = b from x₀ = P b, at most `max_steps`
+    iterations, stopping at ‖r‖ ≤ forcing ‖b‖ or on negative curvature (then the last
+    iterate is returned, which is still a descent direction)."""
+    x = precondition(b)
+    r = b - hvp(x)
+    z = precondition(r)
+    p = z
+    rz = jnp.vdot(r, z)
+    target = forcing * jnp.linalg.norm(b)
+
+    def cond(state):
+        x, r, z, p, rz, k, stop = state
+        return (k < max_steps) & ~stop
+
+    def body(state):
+        x, r, z, p, rz, k, _ = state
+        ap = hvp(p)
+        pap = jnp.vdot(p, ap)
+        negative = ~(pap > 0)
+        alpha = jnp.where(negative, 0.0, rz / jnp.where(negative, 1.0, pap))
+        x = x + alpha * p
+        r = r - alpha * ap
+        z = precondition(r)
+        rz_new = jnp.vdot(r, z)
+        p = z + (rz_new / jnp.where(rz == 0, 1.0, rz)) * p
+        done = negative | (jnp.linalg.norm(r) <= target)
+        return x, r, z, p, rz_new, k + 1, done
+
+    state = (x, r, z, p, rz, jnp.asarray(0), jnp.linalg.norm(r) <= target)
+    return lax.while_loop(cond, body, state)[0]
+
+
+def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_growth: int = 4):
+    """Step length t along dq: backtrack to Armijo's condition from t = 1, or, when the
+    full step is accepted at once, keep doubling it while the energy falls (the tangent
+    stiffness overestimates the stiffness of cloth that is about to fold)."""
+    tiny = lambda t: jnp.abs(t * slope) <= 1e-12 * (jnp.abs(e) + 1e-300)
+
+    def back_cond(c):
+        t, e_t, k = c
+        return ~((e_t <= e + 1e-4 * t * slope) | tiny(t)) & (k < 30)
+
+    def back_body(c):
+        t, _, k = c
+        return 0.5 * t, energy(path(0.5 * t)), k + 1
+
+    t, e_t, k = lax.while_loop(back_cond, back_body, (jnp.asarray(1.0), energy(path(1.0)), jnp.asarray(0)))
+
+    def grow_cond(c):
+        t, e_t, e_next, k = c
+        return (e_next < e_t) & (k < max_growth)
+
+    def grow_body(c):
+        t, _, e_next, k = c
+        return 2.0 * t, e_next, energy(path(4.0 * t)), k + 1
+
+    t, e_t, _, _ = lax.cond(
+        (k == 0) & (e_t < e),
+        lambda: lax.while_loop(grow_cond, grow_body, (t, e_t, energy(path(2.0 * t)), jnp.asarray(0))),
+        lambda: (t, e_t, e_t, jnp.asarray(0)),
+    )
+    return t, e_t
+
+
+def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float, max_steps: int,
+              progress: Callable | None, cg_steps: int = 8, reuse: int = 2):
+    """Minimise the potential energy over the free particles.
+
+    Outer iterations factorise the tangent stiffness + μM; inner iterations reuse that
+    factor as the preconditioner of a few CG steps on the exact Hessian + μM (a chord /
+    inexact Newton method), each followed by a line search, until a step is poor or
+    `reuse` steps have been taken. Factorisations dominate the cost; gradients, Hessian–
+    vector products and energies are cheap next to them.
+    """
+    params = (scene, fabric)
+    layout = scene.layout
+    mdiag = jnp.repeat(scene.mass(fabric)[scene.free], 3).reshape(q0.shape)
+    atol = _force_tolerance(scene, fabric, rtol)
+    value_and_grad = jax.value_and_grad(_free_energy)
+    grad = lambda y: jax.grad(_free_energy)(y, params)
+    energy = lambda y: _free_energy(y, params)
+
+    e0, g0 = value_and_grad(q0, params)
+    # First steps like implicit-Euler steps of a falling cloth: damping μ ~ g / (spacing/10).
+    spacing = jnp.sqrt(jnp.mean(scene.area))
+    mu0 = jnp.maximum(jnp.linalg.norm(scene.gravity), 1.0) / (0.1 * spacing)
+
+    def inner(q, e, g, mu, factor, step):
+        precondition = lambda r: factor.solve(r.reshape(-1)).reshape(q.shape)
+
+        def cond(c):
+            q, e, g, mu, step, k, good, done = c
+            return good & ~done & (k < reuse) & (step < max_steps)
+
+        def body(c):
+            q, e, g, mu, step, k, _, _ = c
+            hvp = lambda d: jax.jvp(grad, (q,), (d,))[1] + mu * mdiag * d
+            dq = _pcg(hvp, precondition, -g, cg_steps)
+            dq = jnp.where(jnp.all(jnp.isfinite(dq)), dq, 0.0)
+            slope = jnp.vdot(g, dq)
+            curvature = jnp.vdot(dq, hvp(dq) - mu * mdiag * dq)
+            path = lambda t: q + t * dq
+            t, e_t = _line_search(energy, path, e, slope)
+            q_new = path(t)
+            e_new, g_new = value_and_grad(q_new, params)
+            predicted = -(t * slope + 0.5 * t * t * curvature)
+            ratio = (e - e_new) / jnp.where(predicted > 0, predicted, 1.0)
+            # Near convergence energy changes are below round-off: judge by the force.
+            tiny = jnp.abs(predicted) <= 1e-12 * (jnp.abs(e) + 1e-300)
+            better = jnp.max(jnp.abs(g_new)) < jnp.max(jnp.abs(g))
+            accept = (slope < 0) & jnp.isfinite(e_new) & (((e_new < e) & ~tiny) | (tiny & better))
+            q = jnp.where(accept, q_new, q)
+            e = jnp.where(accept, e_new, e)
+            g = jnp.where(accept, g_new, g)
+            residual = jnp.max(jnp.abs(g))
+            if progress is not None:
+                jax.debug.callback(progress, step + 1, residual, e, mu)
+            # Damping (the trust region): relax it fast after full, well-predicted steps
+            # (the preconditioner need not change: only the CG operator sees μ), keep it
+            # after short steps, raise it after failures.
+            full = accept & (t >= 1.0) & (ratio > 0.5)
+            mu = jnp.where(full, mu / 10.0, jnp.where(accept & (t >= 0.25), mu, 4.0 * mu))
+            # Keep the factor while the steps are full and well predicted.
+            return q, e, g, mu, step + 1, k + 1, full, residual <= atol
+
+        c = (q, e, g, mu, step, jnp.asarray(0), jnp.asarray(True), jnp.asarray(False))
+        q, e, g, mu, step, k, good, done = lax.while_loop(cond, body, c)
+        return q, e, g, mu, step, done
+
+    def cond(state):
+        q, e, g, mu, step, done = state
+        return ~done & (step < max_steps) & (mu < 1e30)
+
+    constant = scene.constant_stiffness(fabric)
+
+    def body(state):
+        q, e, g, mu, step, _ = state
+        stiffness = scene.tangent_stiffness(scene.expand(q), fabric, constant)
+        factor = cholesky(layout, stiffness.at[scene.diagonal_slots].add(mu * mdiag.reshape(-1)))
+        return lax.cond(
+            factor.ok,
+            lambda: inner(q, e, g, mu, factor, step),
+            lambda: (q, e, g, 4.0 * mu, step + 1, jnp.asarray(False)),
+        )
+
+    done0 = jnp.max(jnp.abs(g0)) <= atol
+    q, e, g, mu, step, done = lax.while_loop(cond, body, (q0, e0, g0, mu0, jnp.asarray(0), done0))
+    return q, step, jnp.max(jnp.abs(g)), done
+
+
+@eqx.filter_custom_vjp
+def _implicit(params, q_star):
+    """Identity on the equilibrium q*, with the implicit-function-theorem gradient."""
+    return q_star
+
+
+@_implicit.def_fwd
+def _implicit_fwd(perturbed, params, q_star):
+    return q_star, None
+
+
+@_implicit.def_bwd
+def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
+    scene, fabric = params
+    grad_q = jax.grad(_free_energy)
+    stiffness = scene.tangent_stiffness(scene.expand(q_star), fabric)
+    factor = cholesky(scene.layout, stiffness)
+    # A marginally stable equilibrium may fail the factorisation: precondition with a
+    # slightly shifted matrix instead (CG still solves with the exact Hessian).
+    shift = 1e-8 * jnp.max(jnp.abs(stiffness))
+    factor = lax.cond(
+        factor.ok, lambda: factor,
+        lambda: cholesky(scene.layout, stiffness.at[scene.diagonal_slots].add(shift)),
+    )
+    structure = jax.eval_shape(lambda: q_star)
+    hessian = lx.JacobianLinearOperator(
+        lambda q, args: grad_q(q, args), q_star, args=params,
+        tags=(lx.symmetric_tag, lx.positive_semidefinite_tag),
+    )
+    preconditioner = lx.FunctionLinearOperator(
+        lambda r: factor.solve(r.reshape(-1)).reshape(r.shape), structure,
+        tags=(lx.symmetric_tag, lx.positive_semidefinite_tag),
+    )
+    lam0 = preconditioner.mv(q_bar)
+    solution = lx.linear_solve(
+        hessian, q_bar, lx.CG(rtol=1e-10, atol=0.0, max_steps=100),
+        options={"preconditioner": preconditioner, "y0": lam0}, throw=False,
+    )
+    lam = solution.value
+    _, vjp = eqx.filter_vjp(lambda p: grad_q(q_star, p), params)
+    (cotangent,) = vjp(lam)
+    return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
+
+
+@eqx.filter_jit
+def settle(
+    scene: Scene,
+    fabric: Fabric,
+    x0: Float[Array, "N 3"] | None = None,
+    *,
+    rtol: float = 1e-9,
+    max_steps: int = 400,
+    throw: bool = True,
+    progress: Callable | None = None,
+) -> Equilibrium:
+    """The static drape: the stable equilibrium of the cloth under gravity, contact and holds.
+
+    Args:
+        scene: the placed cloth (held particles stay at `scene.positions`).
+        fabric: the fabric parameters (a batch via `jax.vmap`).
+        x0: (N, 3) start shape for the free particles (default `scene.positions`). The
+            minimum reached is the one downhill of x0: break symmetries here.
+        rtol: stop when every free particle's net force is below rtol × the weight of an
+            average particle.
+        max_steps: Newton steps at most.
+        throw: raise if the solve did not converge or produced NaN (like diffrax's `throw`).
+        progress: optional callback(step, residual_N, energy_J, damping) per Newton step.
+
+    Returns:
+        `Equilibrium`; `positions` is differentiable with respect to every floating-point
+        leaf of `scene` and `fabric` (implicit function theorem).
+    """
+    x_start = scene.positions if x0 is None else jnp.asarray(x0, dtype=scene.positions.dtype)
+    q0 = x_start[scene.free]
+    params = (scene, fabric)
+    q_star, steps, residual, converged = _minimise(
+        *lax.stop_gradient(params), lax.stop_gradient(q0), rtol, max_steps, progress
+    )
+    q = _implicit(params, q_star)
+    if throw:
+        q = eqx.error_if(
+            q, ~jnp.all(jnp.isfinite(q_star)),
+            "settle diverged (NaN positions): check that the fabric parameters are finite and in "
+            "realistic SI ranges (density kg/m², stretch/shear N/m, bend N·m)",
+        )
+        q = eqx.error_if(
+            q, ~converged,
+            "settle did not reach equilibrium within max_steps Newton steps: raise max_steps, "
+            "loosen rtol, or check that the scene holds the cloth (an unheld cloth can slide away)",
+        )
+    return Equilibrium(scene.expand(q), steps, residual, converged)

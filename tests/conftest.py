@@ -1,0 +1,31 @@
+import numpy as np
+import pytest
+from scipy.integrate import cumulative_trapezoid, solve_bvp
+
+import clothjax as cj
+
+
+@pytest.fixture(scope="session")
+def cotton():
+    return cj.named_fabrics()["cotton"]
+
+
+def heavy_elastica_chord_angle(gamma: float) -> float:
+    """Chord angle (degrees below the horizontal) of the heavy elastica, by scipy's solve_bvp.
+
+    With θ the downward slope angle and s in units of L: θ'' = −Γ (1 − s) cos θ,
+    θ(0) = 0, θ'(1) = 0, Γ = ρ g L³ / B. Started from the small-deflection beam
+    θ = Γ (1 − (1 − s)³) / 6 so that the solver stays on the drooping branch.
+    """
+    s = np.linspace(0.0, 1.0, 401)
+    theta0 = np.minimum(gamma * (1 - (1 - s) ** 3) / 6, 1.5)
+    guess = np.vstack([theta0, np.gradient(theta0, s)])
+    sol = solve_bvp(lambda s, y: np.vstack([y[1], -gamma * (1 - s) * np.cos(y[0])]),
+                    lambda a, b: np.array([a[0], b[1]]), s, guess, tol=1e-10, max_nodes=200000)
+    assert sol.status == 0, sol.message
+    fine = np.linspace(0.0, 1.0, 20001)
+    theta = sol.sol(fine)[0]
+    assert np.all(theta >= -1e-12) and np.all(theta <= np.pi / 2 + 1e-9)
+    x = cumulative_trapezoid(np.cos(theta), fine, initial=0.0)
+    drop = cumulative_trapezoid(np.sin(theta), fine, initial=0.0)
+    return float(np.degrees(np.arctan2(drop[-1], x[-1])))

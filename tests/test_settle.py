@@ -1,0 +1,89 @@
+"""The equilibrium solver against the heavy elastica, finite differences and batching."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import heavy_elastica_chord_angle
+
+import clothjax as cj
+from clothjax import lab
+
+L, RHO = 0.15, 0.2
+
+
+def strip_fabric(gamma, stretch=5000.0):
+    # Γ = ρ g L³ / B; the membrane is stiff enough to be inextensible at this load
+    return cj.Fabric(density=RHO, stretch=stretch, shear=50.0, bend=RHO * cj.GRAVITY * L**3 / gamma)
+
+
+@pytest.mark.parametrize("gamma", [1.0, 3.0, 8.0, 15.0, 30.0])
+def test_cantilever_matches_heavy_elastica(gamma):
+    drape = lab.cantilever(strip_fabric(gamma))
+    assert bool(drape.converged)
+    error = float(lab.chord_angle(drape)) - heavy_elastica_chord_angle(gamma)
+    assert abs(error) < 0.5, error
+
+
+def test_peirce_chord_angle_at_gamma_8():
+    # Peirce: the strip reaches the 41.5° incline when its overhang is twice the bending length
+    c = 0.02
+    fabric = cj.Fabric.from_cantilever(bending_length=c, gsm=200, stretch=5000.0, shear=50.0)
+    drape = lab.cantilever(fabric, length=2 * c, width=0.01, resolution=0.001)
+    assert abs(float(lab.chord_angle(drape)) - 41.5) < 0.1
+    assert abs(heavy_elastica_chord_angle(8.0) - 41.5) < 0.05
+
+
+def test_small_load_tip_drop_is_gamma_over_8():
+    drape = lab.cantilever(strip_fabric(0.05))
+    np.testing.assert_allclose(float(lab.tip_drop(drape)) / L, 0.05 / 8, rtol=2e-3)
+
+
+def test_refinement_converges_at_second_order():
+    gamma = 20.0
+    exact = heavy_elastica_chord_angle(gamma)
+    errors = [abs(float(lab.chord_angle(lab.cantilever(strip_fabric(gamma), resolution=h))) - exact)
+              for h in (0.01, 0.005, 0.0025)]
+    assert errors[0] > errors[1] > errors[2]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(orders > 1.7), orders
+
+
+def test_weft_strip_uses_weft_rigidity():
+    aniso = cj.Fabric(density=RHO, stretch=(5000.0, 4000.0), shear=50.0, bend=(4e-5, 1e-5))
+    weft_only = cj.Fabric(density=RHO, stretch=4000.0, shear=50.0, bend=1e-5)
+    a = lab.chord_angle(lab.cantilever(aniso, length=0.05, direction="weft"))
+    b = lab.chord_angle(lab.cantilever(weft_only, length=0.05, direction="warp"))
+    np.testing.assert_allclose(a, b, atol=0.05)
+    assert float(lab.chord_angle(lab.cantilever(aniso, length=0.05, direction="warp"))) < float(a) - 10
+
+
+@pytest.mark.parametrize("name", ["bend", "density", "stretch"])
+def test_gradient_matches_central_differences(name):
+    base = dict(density=RHO, stretch=(300.0, 200.0), shear=5.0, bend=RHO * cj.GRAVITY * L**3 / 8)
+
+    def tip_drop(log_scale):
+        kw = dict(base)
+        kw[name] = jnp.exp(log_scale) * jnp.asarray(base[name])
+        return lab.tip_drop(lab.cantilever(cj.Fabric(**kw), rtol=1e-10))
+
+    grad = jax.grad(tip_drop)(0.0)
+    h = 1e-4
+    fd = (tip_drop(h) - tip_drop(-h)) / (2 * h)
+    np.testing.assert_allclose(grad, fd, rtol=1e-2)
+    assert abs(float(fd)) > 1e-6  # a real sensitivity, not a zero matched to a zero
+
+
+def test_vmap_batch_equals_loop():
+    fabrics = [strip_fabric(g) for g in (2.0, 8.0, 20.0)]
+    batched = jax.vmap(lambda f: lab.cantilever(f).positions)(cj.Fabric.stack(fabrics))
+    for i, f in enumerate(fabrics):
+        np.testing.assert_allclose(batched[i], lab.cantilever(f).positions, atol=1e-10)
+
+
+def test_non_convergence_raises_and_reports():
+    fabric = strip_fabric(30.0)
+    with pytest.raises(Exception, match="did not reach equilibrium"):
+        lab.cantilever(fabric, max_steps=1).positions.block_until_ready()
+    drape = lab.cantilever(fabric, max_steps=1, throw=False)
+    assert not bool(drape.converged)
