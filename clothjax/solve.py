@@ -69,19 +69,18 @@ def _force_tolerance(scene: Scene, fabric: Fabric, rtol: float) -> Float[Array, 
     m = jnp.mean(scene.mass(fabric)[scene.free])
     g = jnp.linalg.norm(scene.gravity)
     extent = jnp.max(jnp.abs(scene.positions)) + jnp.sqrt(jnp.sum(scene.area))
-    floor = 100.0 * jnp.finfo(scene.positions.dtype).eps * jnp.max(fabric.stretch) * extent
+    floor = 1e3 * jnp.finfo(scene.positions.dtype).eps * jnp.max(fabric.stretch) * extent
     return jnp.maximum(rtol * m * jnp.where(g > 0, g, 1.0), floor)
 
 
 def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcing: float = 1e-2) -> Array:
-    """Preconditioned conjugate gradients for A x = b from x₀ = P b, at most `max_steps`
-    iterations, stopping at ‖r‖ ≤ forcing ‖b‖ or on negative curvature (then the last
-    iterate is returned, which is still a descent direction)."""
-    x = precondition(b)
-    r = b - hvp(x)
-    z = precondition(r)
-    p = z
-    rz = jnp.vdot(r, z)
+    """Preconditioned conjugate gradients for A x = b (Steihaug's truncated CG): from x = 0,
+    at most `max_steps` iterations, stopping at ‖r‖ ≤ forcing ‖b‖ or when a search
+    direction has negative curvature. Then the last iterate is returned, or — at the
+    first iteration — the preconditioned gradient direction P b, which is downhill and,
+    unlike a Newton step of the positive definite model, leads away from saddle points."""
+    z = precondition(b)
+    state = (jnp.zeros_like(b), b, z, z, jnp.vdot(b, z), jnp.asarray(0), jnp.asarray(False))
     target = forcing * jnp.linalg.norm(b)
 
     def cond(state):
@@ -93,8 +92,9 @@ def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcin
         ap = hvp(p)
         pap = jnp.vdot(p, ap)
         negative = ~(pap > 0)
-        alpha = jnp.where(negative, 0.0, rz / jnp.where(negative, 1.0, pap))
-        x = x + alpha * p
+        alpha = rz / jnp.where(negative, 1.0, pap)
+        # negative curvature: keep x, or take P b if there is no iterate yet
+        x = jnp.where(negative, jnp.where(k == 0, p, x), x + alpha * p)
         r = r - alpha * ap
         z = precondition(r)
         rz_new = jnp.vdot(r, z)
@@ -102,7 +102,6 @@ def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcin
         done = negative | (jnp.linalg.norm(r) <= target)
         return x, r, z, p, rz_new, k + 1, done
 
-    state = (x, r, z, p, rz, jnp.asarray(0), jnp.linalg.norm(r) <= target)
     return lax.while_loop(cond, body, state)[0]
 
 
@@ -131,7 +130,7 @@ def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_g
         return 2.0 * t, e_next, energy(path(4.0 * t)), k + 1
 
     t, e_t, _, _ = lax.cond(
-        (k == 0) & (e_t < e),
+        (k == 0) & (e_t < e) & ~tiny(1.0),  # below round-off, a longer step is noise
         lambda: lax.while_loop(grow_cond, grow_body, (t, e_t, energy(path(2.0 * t)), jnp.asarray(0))),
         lambda: (t, e_t, e_t, jnp.asarray(0)),
     )
@@ -196,6 +195,9 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             # after short steps, raise it after failures.
             full = accept & (t >= 1.0) & (ratio > 0.5)
             mu = jnp.where(full, mu / 10.0, jnp.where(accept & (t >= 0.25), mu, 4.0 * mu))
+            # below 10⁻⁶ μ₀ the damping is negligible; keeping it there lets a failed step
+            # bring it back to a useful value in a few increases
+            mu = jnp.maximum(mu, 1e-6 * mu0)
             # Keep the factor while the steps are full and well predicted.
             return q, e, g, mu, step + 1, k + 1, full, residual <= atol
 
