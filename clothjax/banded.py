@@ -6,9 +6,10 @@ half-bandwidth b of a few mesh rows, so its Cholesky factor costs O(n b²) time 
 memory, where a dense Jacobian would cost O(n³) and O(n²). This is the equilibrium
 solver's preconditioner (and, when it is exact, its direct solver).
 
-Storage is LAPACK's lower band format, flattened: entry (p, q), p ≥ q, of an n × n matrix
-is at (p − q)·n + q; one extra scratch slot absorbs entries that are not stored (the upper
-triangle and fixed degrees of freedom). The factorisation and solves call LAPACK's banded
+Storage is LAPACK's lower band format transposed, flattened: entry (p, q), p ≥ q, of an
+n × n matrix is at q·(b + 1) + (p − q), so that the (n, b + 1) array is LAPACK's (b + 1, n)
+column-major band array without a copy; one extra scratch slot absorbs entries that are
+not stored (the upper triangle and fixed degrees of freedom). The factorisation and solves call LAPACK's banded
 Cholesky (dpbtrf / dpbtrs, via SciPy) through `jax.pure_callback`: XLA has no banded
 Cholesky, and LAPACK's is 4× faster on CPU than a blocked one written in JAX. They are
 never differentiated (gradients come from the implicit function theorem), work under
@@ -46,40 +47,41 @@ class BandedLayout(eqx.Module):
         """Flat storage index of entries (p, q) (DOF index arrays, −1 = fixed DOF)."""
         d = p - q
         stored = (p >= 0) & (q >= 0) & (d >= 0) & (d <= self.bandwidth)
-        return np.where(stored, d * self.n_dof + q, self.scratch).astype(np.int32)
+        return np.where(stored, q * (self.bandwidth + 1) + d, self.scratch).astype(np.int32)
 
     def element_slots(self, dofs: np.ndarray) -> np.ndarray:
         """(E, m, m) storage slots of element matrices whose rows are the DOFs `dofs` (E, m)."""
         return self.slots(dofs[:, :, None], dofs[:, None, :])
 
     def diagonal_slots(self) -> np.ndarray:
-        return np.arange(self.n_dof, dtype=np.int32)
+        return np.arange(self.n_dof, dtype=np.int32) * (self.bandwidth + 1)
 
     def zeros(self) -> Float[Array, " size"]:
         return jnp.zeros(self.size)
 
-    def band(self, flat: Float[Array, " size"]) -> Float[Array, "b1 n"]:
-        """The (bandwidth + 1, n) lower band array (row d: the d-th sub-diagonal)."""
-        return flat[:-1].reshape(self.bandwidth + 1, self.n_dof)
+    def band(self, flat: Float[Array, " size"]) -> Float[Array, "n b1"]:
+        """The (n, bandwidth + 1) band array: [q, d] is entry (q + d, q)."""
+        return flat[:-1].reshape(self.n_dof, self.bandwidth + 1)
 
 
 def _host_factor(band):
-    # One BLAS thread: XLA's threads are busy around the callback, and OpenBLAS threads
-    # competing with them make dpbtrf tens of times slower.
+    # (n, b+1) C-ordered is LAPACK's (b+1, n) column-major band: no copy. One BLAS thread:
+    # XLA's threads are busy around the callback, and OpenBLAS threads competing with them
+    # make dpbtrf tens of times slower.
     with threadpool_limits(limits=1, user_api="blas"):
-        c, info = lapack.dpbtrf(np.asarray(band, dtype=np.float64), lower=1)
-    return c, np.asarray(info == 0)
+        c, info = lapack.dpbtrf(np.asarray(band, dtype=np.float64).T, lower=1)
+    return c.T, np.asarray(info == 0)
 
 
 def _host_solve(c, b):
-    x, _ = lapack.dpbtrs(np.asarray(c), np.asarray(b, dtype=np.float64), lower=1)
+    x, _ = lapack.dpbtrs(np.asarray(c).T, np.asarray(b, dtype=np.float64), lower=1)
     return x
 
 
 class BandedCholesky(eqx.Module):
     """Cholesky factor of a symmetric positive definite banded matrix (lower band form)."""
 
-    factor: Float[Array, "b1 n"]
+    factor: Float[Array, "n b1"]
     ok: Array  # False if the matrix was not positive definite
 
     def solve(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
@@ -101,9 +103,9 @@ def cholesky(layout: BandedLayout, flat: Float[Array, " size"]) -> BandedCholesk
 def matvec(layout: BandedLayout, flat: Float[Array, " size"], x: Float[Array, " n"]) -> Float[Array, " n"]:
     """A @ x for the symmetric banded matrix stored in `flat`."""
     band, n = layout.band(flat), layout.n_dof
-    y = band[0] * x
+    y = band[:, 0] * x
     for d in range(1, layout.bandwidth + 1):
-        y = y.at[d:].add(band[d, : n - d] * x[: n - d]).at[: n - d].add(band[d, : n - d] * x[d:])
+        y = y.at[d:].add(band[: n - d, d] * x[: n - d]).at[: n - d].add(band[: n - d, d] * x[d:])
     return y
 
 

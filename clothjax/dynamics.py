@@ -97,9 +97,9 @@ def stable_time_step(scene: Scene, fabric: Fabric) -> Float[Array, ""]:
     layout: BandedLayout = scene.layout
     band = jnp.abs(layout.band(scene.tangent_stiffness(scene.positions, fabric)))
     n = layout.n_dof
-    rows = band[0]
+    rows = band[:, 0]
     for d in range(1, layout.bandwidth + 1):
-        rows = rows.at[d:].add(band[d, : n - d]).at[: n - d].add(band[d, : n - d])
+        rows = rows.at[d:].add(band[: n - d, d]).at[: n - d].add(band[: n - d, d])
     m = jnp.repeat(scene.mass(fabric)[scene.free], 3)
     return 2.0 / jnp.sqrt(jnp.max(rows / m))
 
