@@ -117,6 +117,32 @@ class Cloth(eqx.Module):
                          -s[:, None] * p[..., 0] + c[:, None] * p[..., 1]], axis=-1)
 
 
+def interpolation(cloth: Cloth, points: Float[np.ndarray, "M 2"]) -> tuple[np.ndarray, np.ndarray]:
+    """Barycentric interpolation from `cloth`'s particles to material points (M, 2).
+
+    Returns (M, 3) particle indices and (M, 3) weights: a field f on the particles is
+    f(points) = Σ_k weights[:, k] f[indices[:, k]]. Points outside the mesh (e.g. on a
+    finer polygon of the same curved rim) extrapolate from the nearest triangle.
+    """
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, float)
+    tri = cloth.uv[cloth.faces]  # (F, 3, 2)
+    k = min(12, len(cloth.faces))
+    _, near = cKDTree(tri.mean(1)).query(points, k=k)
+    near = near.reshape(len(points), k)
+    a, b, c = (tri[near, i] for i in range(3))
+    v0, v1, v2 = b - a, c - a, points[:, None, :] - a
+    d00, d01, d11 = (v0 * v0).sum(-1), (v0 * v1).sum(-1), (v1 * v1).sum(-1)
+    d20, d21 = (v2 * v0).sum(-1), (v2 * v1).sum(-1)
+    den = d00 * d11 - d01 * d01
+    l1, l2 = (d11 * d20 - d01 * d21) / den, (d00 * d21 - d01 * d20) / den
+    weights = np.stack([1 - l1 - l2, l1, l2], -1)  # (M, k, 3)
+    best = np.argmax(weights.min(-1), axis=1)  # the containing triangle, or the least outside
+    rows = np.arange(len(points))
+    return cloth.faces[near[rows, best]], weights[rows, best]
+
+
 def _signed_area2(uv, faces):
     p = uv[faces]
     a, b = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
@@ -176,32 +202,51 @@ def rectangle(length: float, width: float, spacing: float, *, grain: float = 0.0
 
 def disc(radius: float, spacing: float, *, rings: tuple[float, ...] = (), rotation: float = 0.0,
          grain: float = 0.0) -> Cloth:
-    """A disc of the given radius centred on the origin, meshed with concentric rings.
+    """A disc of the given radius centred on the origin, about `spacing` between particles.
 
-    Particles lie on rings about `spacing` apart (≈ equilateral triangles); every radius in
-    `rings` (e.g. the edge of a support disc) and the rim are rings of the mesh exactly, so
-    lines that matter to the physics are resolved at any resolution. `rotation` turns the
-    ring pattern (radians).
+    The annulus between the outermost radius in `rings` (default radius / 2) and the rim is
+    a structured polar grid: a fixed number of spokes, rings `spacing` apart, each cell
+    split by the same diagonal. Cloth that bends and folds is meshed there: a smoothly
+    varying structured grid keeps the bend stencils second-order accurate, where an
+    irregular triangulation would not. Inside, rings about `spacing` apart are joined by a
+    Delaunay triangulation (for a region that is held, e.g. under the Cusick top disc).
+    Every radius in `rings` and the rim are rings of the mesh exactly. `rotation` turns the
+    pattern (radians).
     """
     from scipy.spatial import Delaunay
 
     _check_spacing(spacing, radius)
-    stops = sorted({0.0, float(radius), *[float(r) for r in rings if 0 < r < radius]})
-    radii = [0.0]
+    inner = [float(r) for r in rings if 0 < r < radius]
+    start = max(inner) if inner else radius / 2
+    if radius - start < spacing:
+        raise MeshError(f"resolution {spacing} m is too coarse for the {radius - start:.4g} m wide rim band")
+    n_rings = max(1, round((radius - start) / spacing))
+    n_spokes = max(6, round(math.pi * (radius + start) / spacing))
+    phi = rotation + np.arange(n_spokes) * 2 * math.pi / n_spokes
+    radii = np.linspace(start, radius, n_rings + 1)
+    polar = (radii[:, None, None] * np.stack([np.cos(phi), np.sin(phi)], -1)[None]).reshape(-1, 2)
+    grid = np.arange(polar.shape[0]).reshape(n_rings + 1, n_spokes)
+    a, b = grid[:-1], np.roll(grid[:-1], -1, axis=1)
+    c, d = grid[1:], np.roll(grid[1:], -1, axis=1)
+    band = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([b, d, c], -1).reshape(-1, 3)])
+
+    # the held interior: rings down to the centre, Delaunay-joined to the first polar ring
+    stops = sorted({0.0, start, *inner})
+    points = [np.zeros((1, 2))]
     for r0, r1 in zip(stops[:-1], stops[1:]):
         n = max(1, round((r1 - r0) / (spacing * math.sqrt(3) / 2)))
-        radii.extend(np.linspace(r0, r1, n + 1)[1:].tolist())
-    points = [np.zeros((1, 2))]
-    for k, r in enumerate(radii[1:], start=1):
-        m = max(6, round(2 * math.pi * r / spacing))
-        phi = rotation + (0.5 * (k % 2)) * 2 * math.pi / m + np.arange(m) * 2 * math.pi / m
-        points.append(r * np.stack([np.cos(phi), np.sin(phi)], 1))
-    uv = np.concatenate(points)
-    faces = Delaunay(uv).simplices
-    # Delaunay can leave slivers between cocircular rim points; drop them.
-    area2 = np.abs(_signed_area2(uv, faces))
-    faces = faces[area2 > 1e-6 * spacing**2]
-    return Cloth(uv, faces, grain)
+        for k, r in enumerate(np.linspace(r0, r1, n + 1)[1:-1] if r1 == start else np.linspace(r0, r1, n + 1)[1:]):
+            m = max(6, round(2 * math.pi * r / spacing))
+            ang = rotation + (0.5 * (k % 2) + np.arange(m)) * 2 * math.pi / m
+            points.append(r * np.stack([np.cos(ang), np.sin(ang)], 1))
+    interior = np.concatenate(points)
+    offset = len(polar)
+    local = np.concatenate([polar[grid[0]], interior])
+    tri = Delaunay(local).simplices
+    tri = tri[np.abs(_signed_area2(local, tri)) > 1e-6 * spacing**2]
+    index = np.concatenate([grid[0], offset + np.arange(len(interior))])
+    uv = np.concatenate([polar, interior])
+    return Cloth(uv, np.concatenate([band, index[tri]]), grain)
 
 
 def from_trimesh(mesh, grain: float = 0.0) -> Cloth:

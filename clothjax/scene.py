@@ -53,7 +53,10 @@ class Scene(eqx.Module):
     edges: Int[Array, "E 2"]
     edge_rest: Float[Array, " E"]
     layout: BandedLayout
-    slots: tuple[Int[Array, "..."], ...]
+    stretch_shear_slots: Int[Array, "E 9 9"]
+    bending_slots: Int[Array, "E 18 18"]
+    springs_slots: Int[Array, "E 6 6"] | None
+    contact_slots: Int[Array, "n 3 3"] | None
     diagonal_slots: Int[Array, " m"]
 
     @classmethod
@@ -117,10 +120,8 @@ class Scene(eqx.Module):
             d = (3 * p[..., None] + np.arange(3)).reshape(p.shape[0], -1)
             return np.where(np.repeat(p, 3, axis=1) >= 0, d, -1)
 
-        slots = [layout.element_slots(dofs(ix)) for ix in index_sets]
+        slots = lambda index: jnp.asarray(layout.element_slots(dofs(index)))
         contact = Contact(colliders, contact_stiffness, contact_margin) if colliders else None
-        if contact is not None:
-            slots.append(layout.element_slots(dofs(free[:, None])))
 
         edges = cloth.edges()
         return cls(
@@ -135,7 +136,10 @@ class Scene(eqx.Module):
             edges=jnp.asarray(edges),
             edge_rest=jnp.asarray(np.linalg.norm(cloth.uv[edges[:, 1]] - cloth.uv[edges[:, 0]], axis=1)),
             layout=layout,
-            slots=tuple(jnp.asarray(s) for s in slots),
+            stretch_shear_slots=slots(stretch_shear.index),
+            bending_slots=slots(bending.index),
+            springs_slots=None if springs is None else slots(springs.index),
+            contact_slots=None if contact is None else slots(free[:, None]),
             diagonal_slots=jnp.asarray(layout.diagonal_slots()),
         )
 
@@ -178,7 +182,7 @@ class Scene(eqx.Module):
     def constant_stiffness(self, fabric: Fabric) -> Float[Array, " size"]:
         """The part of the tangent stiffness that does not depend on the positions (the
         bend springs, which are quadratic), banded, N/m."""
-        return self.layout.zeros().at[self.slots[1]].add(self.bending.tangent_stiffness(self.positions, fabric))
+        return self.layout.zeros().at[self.bending_slots].add(self.bending.tangent_stiffness(self.positions, fabric))
 
     def tangent_stiffness(self, x: Float[Array, "N 3"], fabric: Fabric,
                           constant: Float[Array, " size"] | None = None) -> Float[Array, " size"]:
@@ -186,11 +190,11 @@ class Scene(eqx.Module):
         the Hessian of the potential energy, see `AbstractElements.tangent_stiffness`),
         banded, N/m. Pass `constant_stiffness(fabric)` when calling it repeatedly."""
         flat = self.constant_stiffness(fabric) if constant is None else constant
-        flat = flat.at[self.slots[0]].add(self.stretch_shear.tangent_stiffness(x, fabric))
+        flat = flat.at[self.stretch_shear_slots].add(self.stretch_shear.tangent_stiffness(x, fabric))
         if self.springs is not None:
-            flat = flat.at[self.slots[2]].add(self.springs.tangent_stiffness(x, fabric))
+            flat = flat.at[self.springs_slots].add(self.springs.tangent_stiffness(x, fabric))
         if self.contact is not None:
-            flat = flat.at[self.slots[-1]].add(self.contact.tangent_stiffness(x[self.free], self.area[self.free]))
+            flat = flat.at[self.contact_slots].add(self.contact.tangent_stiffness(x[self.free], self.area[self.free]))
         # Without the barrier XLA fuses the scatter into every consumer of the blocks and
         # recomputes it there (20× slower factorisation).
         return jax.lax.optimization_barrier(flat)
