@@ -37,7 +37,10 @@ CANTILEVER_SPACING = 0.005
 """Default particle spacing of the cantilever strip, m."""
 
 CUSICK_SPACING = 0.006
-"""Default particle spacing of the Cusick specimen, m (2,389 particles for 30 cm)."""
+"""Default particle spacing of the Cusick specimen, m (2,142 particles for 30 cm)."""
+
+CUSICK_PATTERN_SPACING = 0.012
+"""Spacing of the coarse mesh on which the Cusick folds form before refinement, m."""
 
 GRAINS = {"warp": 0.0, "weft": math.pi / 2, "bias": math.pi / 4}
 
@@ -243,7 +246,7 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
         fabric: the fabric (SI).
         specimen_diameter: 0.30 m (0.24 or 0.36 m variants).
         support_diameter: 0.18 m.
-        resolution: particle spacing, m (default 6 mm: 2,389 particles).
+        resolution: particle spacing, m (default 6 mm: 2,142 particles).
         seed: picks the symmetry-breaking ripple of the start shape (`cusick_start`) and
             the rotation of the mesh; fold positions, and sometimes their number, depend
             on it as they do between repeats of the real test.
@@ -253,8 +256,21 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
         raise ValueError(f"seed must be an integer, got {seed!r}")
     rotation = float(np.random.default_rng([int(seed), 1]).uniform(0, 2 * np.pi))
     cloth, scene = cusick_scene(specimen_diameter, support_diameter, resolution, rotation)
-    x0 = cusick_start(cloth, specimen_diameter / 2, support_diameter / 2, int(seed))
-    eq = settle(scene, fabric, jnp.asarray(x0), rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
+    spacing = CUSICK_SPACING if resolution is None else float(resolution)
+    if spacing < CUSICK_PATTERN_SPACING:
+        # The folds form on a coarse pattern mesh and the fine mesh starts from that drape,
+        # so a seed gives the same fold pattern at every resolution (and the fine solve
+        # only refines it).
+        cloth_c, scene_c = cusick_scene(specimen_diameter, support_diameter, CUSICK_PATTERN_SPACING, rotation)
+        x0 = cusick_start(cloth_c, specimen_diameter / 2, support_diameter / 2, int(seed))
+        pattern = settle(scene_c, fabric, jnp.asarray(x0), rtol=max(rtol, 1e-6), max_steps=max_steps,
+                         throw=False, progress=progress)
+        index, weights = mesh.interpolation(cloth_c, cloth.uv)
+        x0 = jnp.einsum("mk,mkc->mc", weights, pattern.positions[index])
+        x0 = jnp.where(np.asarray(scene.held)[:, None], scene.positions, x0)
+    else:
+        x0 = jnp.asarray(cusick_start(cloth, specimen_diameter / 2, support_diameter / 2, int(seed)))
+    eq = settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
     geometry = {"specimen_diameter": float(specimen_diameter), "support_diameter": float(support_diameter)}
     return _drape(scene, cloth, fabric, eq, "cusick", geometry)
 

@@ -21,7 +21,7 @@ def test_flat_specimen_has_drape_coefficient_one():
                    "cusick", {"specimen_diameter": 0.30, "support_diameter": 0.18})
     # the flat mesh is the rim polygon: its area is within the polygon error of the circle
     np.testing.assert_allclose(lab.drape_coefficient(d), 1.0, atol=3e-3)
-    np.testing.assert_allclose(lab.shadow_area(d), cloth.face_areas().sum(), rtol=1e-6)
+    np.testing.assert_allclose(lab.shadow_area(d), cloth.face_areas().sum(), rtol=1e-4)  # 360-ray quadrature
     assert lab.node_count(d) == 0
 
 
