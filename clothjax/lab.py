@@ -238,8 +238,8 @@ def cusick_start(cloth: mesh.Cloth, specimen_radius: float, support_radius: floa
 
 
 def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: float = 0.18,
-           resolution: float | None = None, seed: int = 0, *, rtol: float = 1e-9, max_steps: int = 600,
-           throw: bool = True, progress=None) -> Drape:
+           resolution: float | None = None, seed: int = 0, *, start: Array | None = None, rtol: float = 1e-9,
+           max_steps: int = 600, throw: bool = True, progress=None) -> Drape:
     """The Cusick drape test: a circular specimen clamped on a support disc.
 
     Args:
@@ -250,6 +250,10 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
         seed: picks the symmetry-breaking ripple of the start shape (`cusick_start`) and
             the rotation of the mesh; fold positions, and sometimes their number, depend
             on it as they do between repeats of the real test.
+        start: optional (N, 3) start shape on this mesh (same geometry, resolution and
+            seed), typically the drape of a nearby fabric: the solve then follows its folds
+            (continuation) instead of forming new ones, so the drape is a smooth function
+            of the fabric near it. Fitting uses this.
         rtol, max_steps, throw, progress: passed to `settle`.
     """
     if not isinstance(seed, (int, np.integer)):
@@ -257,7 +261,11 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
     rotation = float(np.random.default_rng([int(seed), 1]).uniform(0, 2 * np.pi))
     cloth, scene = cusick_scene(specimen_diameter, support_diameter, resolution, rotation)
     spacing = CUSICK_SPACING if resolution is None else float(resolution)
-    if spacing < CUSICK_PATTERN_SPACING:
+    if start is not None:
+        x0 = jnp.asarray(start, dtype=scene.positions.dtype)
+        if x0.shape != scene.positions.shape:
+            raise ValueError(f"start must have shape {scene.positions.shape} (this mesh), got {x0.shape}")
+    elif spacing < CUSICK_PATTERN_SPACING:
         # The folds form on a coarse pattern mesh and the fine mesh starts from that drape,
         # so a seed gives the same fold pattern at every resolution (and the fine solve
         # only refines it).
@@ -267,7 +275,9 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
                          throw=False, progress=progress)
         index, weights = mesh.interpolation(cloth_c, cloth.uv)
         x0 = jnp.einsum("mk,mkc->mc", weights, pattern.positions[index])
-        x0 = jnp.where(np.asarray(scene.held)[:, None], scene.positions, x0)
+        held = np.ones(scene.n_particles, bool)
+        held[np.asarray(scene.free)] = False  # numpy: the scene is a constant here, even under jit
+        x0 = jnp.where(held[:, None], scene.positions, x0)
     else:
         x0 = jnp.asarray(cusick_start(cloth, specimen_diameter / 2, support_diameter / 2, int(seed)))
     eq = settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
