@@ -1,0 +1,494 @@
+"""Calibrating a fabric: the parameters whose simulated drapes best reproduce measurements.
+
+`fit` fits one measurement, `fit_joint` several of one fabric at once (warp strip + weft
+strip + Cusick drape is how labs calibrate a fabric for garment CAD). Both minimise
+
+    L(x) = ½ mean_i r_i(x)²,
+
+the robust residuals (`Term.residuals`, in units of the measurement noise) of every term,
+over log-factors x of the free parameters (`Parameters`), with `jax.scipy.optimize.minimize`
+(BFGS) and gradients from `jax.grad` through `settle` (implicit function theorem).
+
+Uncertainty: at the optimum the residual Jacobian J (central differences in x, one batch
+of drapes) gives the Gauss–Newton covariance (Σ_t J_tᵀ J_t / s_t²)⁻¹, where s_t² is the
+residual variance of term t (so each measurement is weighted by how well it is actually
+fitted, not only by its stated noise); standard errors in SI follow by the delta method
+(σ_θ = θ σ_x). Residuals are treated as independent: a Cusick contour is therefore reduced
+to a few block means (`terms.QUANTILES`), and its noise includes the spread between
+repeats of the test.
+A parameter whose relative uncertainty exceeds `UNIDENTIFIABLE` is reported (and warned
+about) as not identifiable from the data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.scipy.optimize  # noqa: F401  (not loaded by `import jax`)
+import numpy as np
+
+from clothjax import Drape, Fabric
+from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
+
+from .parameters import LIMIT, Parameters, check_free
+from .terms import Term, make_term
+
+UNIDENTIFIABLE = 0.5
+"""Relative standard error above which a parameter is reported as not identifiable."""
+
+RESTARTS = 3
+"""BFGS restarts after a failed line search."""
+
+FD_STEP = 1e-3
+"""Central-difference step in log-parameters for the uncertainty Jacobian."""
+
+_FABRIC_KEYS = tuple(fabric_attributes(Fabric(1.0, 1.0, 1.0, 1.0)))
+
+
+class IdentifiabilityWarning(UserWarning):
+    """A free parameter is (nearly) undetermined by the data."""
+
+
+class FitInterrupted(Exception):
+    """The fit was stopped (SIGINT/SIGTERM); `checkpoint` holds the best point so far, if any."""
+
+    def __init__(self, checkpoint: Path | None):
+        self.checkpoint = checkpoint
+        where = f"; progress saved in {checkpoint} (continue with resume)" if checkpoint else ""
+        super().__init__(f"fit interrupted{where}")
+
+
+# ------------------------------------------------------------------------------ the problem
+class Problem(eqx.Module):
+    """The free parameters and the measurement terms: residuals and loss as functions of
+    the optimisation vector x = (log-factors (p,), nuisance parameters of each term)."""
+
+    params: Parameters
+    terms: tuple[Term, ...]
+
+    @property
+    def size(self) -> int:
+        return self.params.size + sum(t.n_nuisance for t in self.terms)
+
+    def _split(self, x):
+        p = self.params.size
+        parts, k = [], p
+        for t in self.terms:
+            parts.append(x[k:k + t.n_nuisance])
+            k += t.n_nuisance
+        return x[:p], parts
+
+    def drapes(self, x) -> tuple[Drape, ...]:
+        logf, _ = self._split(x)
+        fabric = self.params.fabric(logf)
+        return tuple(t.drape(fabric) for t in self.terms)
+
+    def residuals(self, x, drapes=None):
+        """All residuals, concatenated (M,); NaN where a drape did not settle."""
+        drapes = self.drapes(x) if drapes is None else drapes
+        _, nuisance = self._split(x)
+        return jnp.concatenate([t.residuals(d, q) for t, d, q in zip(self.terms, drapes, nuisance)])
+
+    def loss(self, x):
+        r = self.residuals(x)
+        ok = jnp.all(jnp.isfinite(r))
+        # a drape that did not settle is a failed step for the line search, not a NaN
+        value = 0.5 * jnp.mean(jnp.where(jnp.isfinite(r), r, 0.0) ** 2)
+        return jnp.where(ok, value, 1e12)
+
+    def bounded(self, y):
+        """x from the optimiser's y: log-factors saturate at ±LIMIT (×/÷ 1000 from the start)."""
+        p = self.params.size
+        return jnp.concatenate([LIMIT * jnp.tanh(y[:p] / LIMIT), y[p:]])
+
+    def unbounded(self, x):
+        p = self.params.size
+        xf = np.clip(np.asarray(x[:p]), -0.999 * LIMIT, 0.999 * LIMIT)
+        return jnp.concatenate([jnp.asarray(LIMIT * np.arctanh(xf / LIMIT)), jnp.asarray(x[p:])])
+
+
+# Evaluations report to the running fit's recorder through this slot, so that the compiled
+# optimiser (one per problem structure, reused across fits) does not depend on the callback.
+# (A context variable would not do: XLA runs host callbacks on its own threads.)
+_ACTIVE: dict = {"recorder": None}
+
+
+def _on_evaluation(y, value):
+    recorder = _ACTIVE["recorder"]
+    if recorder is not None:
+        recorder(np.asarray(y), float(value))
+
+
+@eqx.filter_jit
+def _bfgs(problem: Problem, y0, maxiter: int, gtol: float):
+    def objective(y, problem):
+        value = problem.loss(problem.bounded(y))
+        jax.debug.callback(_on_evaluation, y, value)
+        return value
+
+    return jax.scipy.optimize.minimize(objective, y0, args=(problem,), method="BFGS",
+                                       options={"maxiter": maxiter, "gtol": gtol})
+
+
+@eqx.filter_jit
+def _residual_batch(problem: Problem, xs):
+    return jax.vmap(problem.residuals)(xs)
+
+
+# ------------------------------------------------------------------------------ bookkeeping
+class _Recorder:
+    """Keeps the history of evaluations, reports progress, writes the checkpoint."""
+
+    def __init__(self, problem: Problem, progress, checkpoint, should_stop, history):
+        self.problem, self.progress, self.checkpoint, self.should_stop = problem, progress, checkpoint, should_stop
+        self.history = list(history)
+        self.best = min(self.history, key=lambda h: h["loss"]) if self.history else None
+
+    def __call__(self, y, value):
+        if self.should_stop is not None and self.should_stop():
+            # the exception unwinds the compiled optimiser; JAX would log it as a failure
+            logging.getLogger("jax._src.debugging").disabled = True
+            raise FitInterrupted(self.checkpoint)
+        x = np.asarray(self.problem.bounded(jnp.asarray(y)))
+        fabric = self.problem.params.fabric(jnp.asarray(x[:self.problem.params.size]))
+        record = {"eval": len(self.history) + 1, "loss": value, **fabric_attributes(fabric)}
+        self.history.append(record)
+        if np.isfinite(value) and value < 1e12 and (self.best is None or value < self.best["loss"]):
+            self.best = record
+        if self.checkpoint is not None and self.best is not None:
+            _write_checkpoint(self.checkpoint, self.problem.params.names, self.history, self.best)
+        if self.progress is not None:
+            self.progress(record)
+
+
+def _write_checkpoint(path: Path, names, history, best):
+    import h5py
+
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["free"] = ",".join(names)
+        for k in _FABRIC_KEYS:
+            f.attrs[f"fabric/{k}"] = best[k]
+        f.create_dataset("history/loss", data=np.array([h["loss"] for h in history]))
+        for k in _FABRIC_KEYS:
+            f.create_dataset(f"history/{k}", data=np.array([h[k] for h in history]))
+
+
+def read_checkpoint(path: str | os.PathLike) -> tuple[tuple[str, ...], Fabric, list[dict]]:
+    """The free names, best fabric so far and history of a fit checkpoint."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            free = tuple(str(f.attrs["free"]).split(","))
+            loss = f["history/loss"][...]
+            columns = {k: f[f"history/{k}"][...] for k in _FABRIC_KEYS}
+            fabric = fabric_from_attributes(dict(f.attrs))
+    except (OSError, KeyError) as e:
+        raise ValueError(f"{path} is not a fit checkpoint ({e})") from None
+    history = [{"eval": i + 1, "loss": float(loss[i]), **{k: float(v[i]) for k, v in columns.items()}}
+               for i in range(len(loss))]
+    return free, fabric, history
+
+
+# ------------------------------------------------------------------------------ the result
+@dataclasses.dataclass
+class FitResult:
+    """The outcome of a fit.
+
+    Attributes:
+        fabric: the fitted fabric (SI).
+        free: the free parameter names.
+        values: fitted value of each free parameter, SI (a (warp, weft) pair for a common
+            `stretch` / `bend` factor).
+        stderr: standard error of each free parameter, SI, same shapes as `values`
+            (Gauss–Newton at the optimum, scaled by the residual variance).
+        correlation: (P, P) correlation matrix of the free parameters, in `free` order.
+        identifiable: per free parameter, whether its relative standard error is below
+            `UNIDENTIFIABLE`.
+        loss: ½ mean squared robust residual at the optimum (≈ ½ if the model fits to the noise).
+        rms_m: root-mean-square residual distance per term, m.
+        history: one record per loss evaluation: eval, loss, and the fabric's SI attributes.
+        n_evals: drapes simulated (optimiser evaluations + the uncertainty Jacobian).
+        seconds: wall-clock time.
+        converged: whether the optimiser met its tolerance (and every final drape settled).
+        message: how the optimisation ended.
+        drapes: the fitted drape of each term.
+        targets: each term's measurement as compared (points aligned onto the drape, m, or
+            the sorted shadow radii, m).
+        terms: the measurement terms.
+        nuisance: fitted nuisance parameters (Cusick scan rotation about z, rad).
+    """
+
+    fabric: Fabric
+    free: tuple[str, ...]
+    values: dict
+    stderr: dict
+    correlation: np.ndarray
+    identifiable: dict
+    loss: float
+    rms_m: list
+    history: list
+    n_evals: int
+    seconds: float
+    converged: bool
+    message: str
+    drapes: tuple
+    targets: tuple
+    terms: tuple
+    nuisance: np.ndarray
+
+    def relative_stderr(self) -> dict:
+        return {k: np.asarray(self.stderr[k]) / np.abs(np.asarray(self.values[k])) for k in self.free}
+
+    def summary(self) -> str:
+        """The fitted parameters with ± one standard error, SI and lab units."""
+        from .report import summary
+
+        return summary(self)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the fit to HDF5: fitted fabric and uncertainties (attributes), correlation,
+        history, and per term the target and the fitted drape. Written atomically."""
+        from .report import save_h5
+
+        return save_h5(self, Path(path))
+
+    def report(self, path: str | os.PathLike) -> Path:
+        """A PNG report: target vs fit overlay, residual map, loss curve. Written atomically."""
+        from .report import report_png
+
+        return report_png(self, Path(path))
+
+
+# ------------------------------------------------------------------------------ fitting
+def _start_points(x0: np.ndarray, p: int, starts: int, seed: int = 0) -> list[np.ndarray]:
+    """The given start, then starts − 1 points spread ×/÷ e around it in the free parameters."""
+    rng = np.random.default_rng(seed)
+    out = [x0]
+    for _ in range(starts - 1):
+        x = x0.copy()
+        x[:p] += rng.uniform(-1.0, 1.0, size=p)
+        out.append(x)
+    return out
+
+
+def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray):
+    """Gauss–Newton covariance of x from central differences of the residuals, each term
+    weighted by its own residual variance (a measurement that fits worse than its stated
+    noise counts for less)."""
+    P = problem.size
+    steps = np.eye(P) * FD_STEP
+    xs = jnp.asarray(np.concatenate([x + steps, x - steps]))
+    rs = np.asarray(_residual_batch(problem, xs))
+    J = (rs[:P] - rs[P:]).T / (2 * FD_STEP)  # (M, P)
+    sizes = [t.size for t in problem.terms]
+    weight = np.concatenate([
+        np.full(m, 1.0 / np.sqrt(max(np.sum(rt**2) / max(m * (1 - P / r.size), 1.0), 1e-300)))
+        for m, rt in zip(sizes, np.split(r, np.cumsum(sizes)[:-1]))])
+    J = J * weight[:, None]
+    s2 = 1.0
+    # columns scaled to unit norm, so that the conditioning test compares like with like;
+    # directions the data do not constrain get infinite variance (a pseudo-inverse would
+    # give them zero, i.e. claim perfect knowledge)
+    norms = np.linalg.norm(J, axis=0)
+    dead = norms <= 1e-9 * max(norms.max(), 1e-300)
+    Js = J / np.where(dead, 1.0, norms)
+    w, V = np.linalg.eigh(Js.T @ Js)
+    null = w <= 1e-10 * max(w.max(), 1e-300)
+    cov_s = (V[:, ~null] / w[~null]) @ V[:, ~null].T
+    scale = np.where(dead, np.inf, 1.0 / np.where(dead, 1.0, norms))
+    cov = s2 * cov_s * np.outer(scale, scale)
+    unconstrained = dead | np.any(null[None, :] & (V**2 > 1e-12), axis=1)
+    sd = np.where(unconstrained, np.inf, np.sqrt(np.clip(np.diag(cov), 0, None)))
+    return cov, sd, 2 * P
+
+
+def fit_joint(
+    measurements: Sequence[tuple],
+    *,
+    fabric: Fabric,
+    free: Sequence[str] | str = ("bend",),
+    noise: float = 5e-4,
+    starts: int = 1,
+    maxiter: int = 40,
+    gtol: float = 1e-6,
+    progress: Callable[[dict], None] | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    should_stop: Callable[[], bool] | None = None,
+) -> FitResult:
+    """Fit one fabric to several measurements at once.
+
+    Args:
+        measurements: (scene, target, kwargs) triples, e.g.
+            `[("cantilever", warp_scan, {"direction": "warp"}),
+              ("cantilever", weft_scan, {"direction": "weft"}),
+              ("cusick", shadow_radii, {})]`; kwargs go to the scene, except `noise` (m,
+            this term's measurement noise), `pixel_size` and `center` (for shadow images).
+        fabric: start values; parameters not in `free` stay fixed.
+        free: names from `fitting.FREE` (or a comma-separated string).
+        noise: measurement noise σ, m (default 0.5 mm, a good 3D scan). It sets the scale
+            of the robust loss (points farther than 3σ count less); the reported
+            uncertainties use the actual residual variance.
+        starts: optimisations from this many start points (the given one and random
+            ×/÷ e perturbations); the best is kept.
+        maxiter, gtol: BFGS iterations and gradient tolerance (on the loss in log-factors).
+        progress: called with a record (eval, loss, fabric attributes) after each evaluation.
+        checkpoint: HDF5 path where the best point so far and the history are kept
+            (atomically rewritten after each evaluation); `resume=True` continues from it.
+        should_stop: polled at each evaluation; when it returns True the fit stops with
+            `FitInterrupted` (the checkpoint stays complete).
+    """
+    t0 = time.perf_counter()
+    free = check_free(free)
+    if not isinstance(fabric, Fabric):
+        raise ValueError(f"fabric must be a clothjax.Fabric, got {type(fabric).__name__}")
+    if not isinstance(starts, int) or starts < 1:
+        raise ValueError(f"starts must be a positive integer, got {starts!r}")
+    checkpoint = None if checkpoint is None else Path(checkpoint)
+    history = []
+    if resume:
+        if checkpoint is None:
+            raise ValueError("resume needs a checkpoint path")
+        if checkpoint.exists():
+            saved_free, fabric, history = read_checkpoint(checkpoint)
+            if saved_free != free:
+                raise ValueError(f"checkpoint {checkpoint} fits {','.join(saved_free)}, not {','.join(free)}")
+    if not measurements:
+        raise ValueError("nothing to fit: no measurements given")
+    params = Parameters(free, fabric)
+    terms, nuisance = [], []
+    for m in measurements:
+        if not (isinstance(m, (tuple, list)) and len(m) in (2, 3)):
+            raise ValueError("each measurement must be a (scene, target, kwargs) triple")
+        scene, target, kwargs = (*m, {}) if len(m) == 2 else m
+        term, q = make_term(scene, target, kwargs, fabric, noise)
+        terms.append(term)
+        nuisance.append(q)
+    problem = Problem(params, tuple(terms))
+    x0 = np.concatenate([np.zeros(params.size), *nuisance])
+    _warn_single_strip(problem)
+
+    # a loss change below 0.05 / (number of residuals) moves χ² = 2 M L by less than 0.1
+    negligible = 0.05 / sum(t.size for t in problem.terms)
+    recorder = _Recorder(problem, progress, checkpoint, should_stop, history)
+    if _ACTIVE["recorder"] is not None:
+        raise RuntimeError("fit_joint is not re-entrant: another fit is running in this process")
+    _ACTIVE["recorder"] = recorder
+    best, nfev, message = None, 0, ""
+    try:
+        for start in _start_points(x0, params.size, starts):
+            y = problem.unbounded(start)
+            for _ in range(1 + RESTARTS):
+                try:
+                    res = jax.block_until_ready(_bfgs(problem, y, maxiter, gtol))
+                except Exception:
+                    if should_stop is not None and should_stop():
+                        raise FitInterrupted(checkpoint) from None
+                    raise
+                nfev += int(res.nfev)
+                # a failed line search (status ≥ 3) restarts BFGS from where it stopped
+                # with a fresh Hessian estimate, while that still makes progress
+                improved = best is None or float(res.fun) < float(best.fun) - negligible
+                if best is None or float(res.fun) < float(best.fun):
+                    best = res
+                if int(res.status) < 3 or not improved:
+                    break
+                y = res.x
+    finally:
+        _ACTIVE["recorder"] = None
+        logging.getLogger("jax._src.debugging").disabled = False
+
+    x = np.asarray(problem.bounded(best.x))
+    drapes = problem.drapes(jnp.asarray(x))
+    r = np.asarray(problem.residuals(jnp.asarray(x), drapes))
+    settled = all(bool(d.converged) for d in drapes) and np.all(np.isfinite(r))
+    status = int(best.status)
+    grad_inf = float(np.max(np.abs(np.asarray(best.jac)))) if best.jac is not None else np.inf
+    # BFGS's line search fails where the loss is flat to round-off (or to the kinks of a
+    # shadow outline): converged all the same if a Newton step would gain nothing that
+    # matters statistically
+    predicted = 0.5 * float(np.asarray(best.jac) @ np.asarray(best.hess_inv) @ np.asarray(best.jac))
+    converged = settled and (status == 0 or predicted <= negligible)
+    if not settled:
+        message = "a fitted drape did not settle (equilibrium solve failed at the optimum)"
+    elif converged:
+        message = f"converged in {int(best.nit)} BFGS iterations (|grad| {grad_inf:.1e})"
+    else:
+        why = {1: "reached maxiter", 2: "NaN or inf in the loss"}.get(status, "line search failed")
+        message = f"did not converge: {why} after {int(best.nit)} iterations (|grad| {grad_inf:.1e})"
+
+    cov, sd_x, n_jac = _uncertainty(problem, x, r) if settled else (np.full((problem.size,) * 2, np.nan),
+                                                                     np.full(problem.size, np.nan), 0)
+    fitted = params.fabric(jnp.asarray(x[:params.size]))
+    values = params.values(fitted)
+    p = params.size
+    stderr = {name: np.abs(np.asarray(values[name])) * sd_x[i] for i, name in enumerate(free)}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov[:p, :p] / np.outer(sd_x[:p], sd_x[:p])
+    identifiable = {name: bool(np.isfinite(sd_x[i]) and sd_x[i] < UNIDENTIFIABLE) for i, name in enumerate(free)}
+    for name, ok in identifiable.items():
+        if settled and not ok:
+            warnings.warn(f"{name} is not identifiable from these data (relative uncertainty "
+                          f"{sd_x[free.index(name)]:.0%}): fix it, or add a measurement that depends on it",
+                          IdentifiabilityWarning, stacklevel=2)
+    rms, k = [], 0
+    for t in problem.terms:
+        sq = np.asarray(r[k:k + t.size]) * t.noise
+        rms.append(float(np.sqrt(np.mean(sq**2))))
+        k += t.size
+    _, nuis = problem._split(jnp.asarray(x))
+    result = FitResult(
+        fabric=fitted, free=free, values=values, stderr=stderr, correlation=corr, identifiable=identifiable,
+        loss=float(0.5 * np.mean(r**2)) if settled else float("nan"), rms_m=rms, history=recorder.history,
+        n_evals=nfev + n_jac + len(history), seconds=time.perf_counter() - t0, converged=bool(converged),
+        message=message, drapes=drapes,
+        targets=tuple(t.aligned_target(q) for t, q in zip(problem.terms, nuis)), terms=problem.terms,
+        nuisance=x[p:],
+    )
+    return result
+
+
+def _warn_single_strip(problem: Problem) -> None:
+    """Shear and stretch barely change a hanging strip: warn before spending the time."""
+    scenes = {t.scene for t in problem.terms}
+    if scenes == {"cantilever"}:
+        weak = [n for n in problem.params.names if n.split("_")[0] in ("shear", "stretch")]
+        if weak:
+            warnings.warn(f"{', '.join(weak)} hardly change(s) a cantilever strip and will not be identifiable "
+                          "from strips alone: add a Cusick drape or fix them", IdentifiabilityWarning, stacklevel=3)
+
+
+def fit(scene: str | Callable, target, *, fabric: Fabric, free: Sequence[str] | str = ("bend",),
+        noise: float = 5e-4, starts: int = 1, maxiter: int = 40, gtol: float = 1e-6,
+        progress: Callable[[dict], None] | None = None, checkpoint=None, resume: bool = False,
+        should_stop=None, **scene_kwargs) -> FitResult:
+    """Fit the free parameters of `fabric` to one measurement.
+
+    Args:
+        scene: "cantilever", "cusick", or a callable `fabric -> Drape` (your own scene).
+        target: an (M, 3) point cloud in m, a `trimesh.Trimesh`, a path (.ply, .obj, .stl,
+            .xyz/.csv, .h5), or for Cusick a shadow contour (r(θ) radii in m, a
+            `ShadowContour`, or a shadow image path with `pixel_size=` m per pixel).
+        fabric: start values; parameters not in `free` stay fixed.
+        free: names from `fitting.FREE`, e.g. ("bend",) or ("bend_warp", "bend_weft", "shear").
+        **scene_kwargs: passed to the scene (e.g. length=, width=, direction=, seed=).
+
+    See `fit_joint` for the other arguments. Returns a `FitResult`.
+    """
+    return fit_joint([(scene, target, scene_kwargs)], fabric=fabric, free=free, noise=noise, starts=starts,
+                     maxiter=maxiter, gtol=gtol, progress=progress, checkpoint=checkpoint, resume=resume,
+                     should_stop=should_stop)
+
+
+__all__ = ["FitInterrupted", "FitResult", "IdentifiabilityWarning", "Problem", "UNIDENTIFIABLE", "fit",
+           "fit_joint", "read_checkpoint"]

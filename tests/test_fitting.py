@@ -1,0 +1,187 @@
+"""Calibration: recovering fabric parameters from synthetic measurements of known fabrics."""
+
+import warnings
+
+import h5py
+import numpy as np
+import pytest
+import trimesh
+
+import clothjax as cj
+import fitting
+from clothjax import lab
+from fitting import losses
+
+M = 300  # points per synthetic scan (one size, so the compiled fits are shared between tests)
+
+
+def scan(drape, seed=0, noise=5e-4, keep=None, outliers=0):
+    """M noisy surface points of the overhang of a drape (optionally only where keep(points))."""
+    rng = np.random.default_rng(seed)
+    pts, _ = trimesh.sample.sample_surface(drape.to_trimesh(), 20 * M, seed=seed)
+    pts = pts[pts[:, 0] > 0]
+    if keep is not None:
+        pts = pts[keep(pts)]
+    pts = pts[:M] + rng.normal(0, noise, (M, 3))
+    if outliers:
+        lo, hi = pts.min(0), pts.max(0)
+        pts[rng.choice(M, outliers, replace=False)] = rng.uniform(lo, hi, (outliers, 3))
+    return pts
+
+
+@pytest.fixture(scope="module")
+def strips(cotton):
+    return {d: lab.cantilever(cotton, direction=d) for d in ("warp", "weft")}
+
+
+def test_cantilever_bend_recovered_within_uncertainty(cotton, strips):
+    start = cotton.replace(bend=cotton.bend * 2.5)
+    result = fitting.fit("cantilever", scan(strips["warp"]), fabric=start, free=("bend",))
+    assert result.converged, result.message
+    fitted, sd = result.values["bend"][0], result.stderr["bend"][0]
+    assert abs(fitted - 1.6e-5) < 3 * sd and sd < 0.02 * fitted
+    np.testing.assert_allclose(result.fabric.bend[1] / result.fabric.bend[0], 1e-5 / 1.6e-5)  # ratio kept
+    assert result.rms_m[0] == pytest.approx(5e-4, rel=0.2)  # down to the noise (its normal component)
+    assert result.n_evals == len(result.history) + 2 and result.seconds > 0
+
+
+def test_partial_scan_and_outliers(cotton, strips):
+    # one half of the strip seen, 5 % stray points: the one-sided, robust loss copes
+    pts = scan(strips["warp"], seed=3, keep=lambda p: p[:, 1] < 0.0125, outliers=15)
+    result = fitting.fit("cantilever", pts, fabric=cotton.replace(bend=cotton.bend * 0.4), free=("bend",))
+    assert result.converged
+    assert result.values["bend"][0] == pytest.approx(1.6e-5, rel=0.03)
+
+
+def test_joint_warp_weft(cotton, strips):
+    start = cotton.replace(bend=2e-5)
+    result = fitting.fit_joint(
+        [("cantilever", scan(strips["warp"], 1), {"direction": "warp"}),
+         ("cantilever", scan(strips["weft"], 2), {"direction": "weft"})],
+        fabric=start, free=("bend_warp", "bend_weft"))
+    assert result.converged
+    for name, true in (("bend_warp", 1.6e-5), ("bend_weft", 1e-5)):
+        assert abs(result.values[name] - true) < 4 * result.stderr[name]
+    assert result.correlation.shape == (2, 2) and abs(result.correlation[0, 1]) < 0.5
+
+
+def test_custom_scene_callable(cotton):
+    short = lambda fabric: lab.cantilever(fabric, length=0.08, throw=False)
+    pts = scan(short(cotton), seed=4)
+    result = fitting.fit(short, pts, fabric=cotton.replace(bend=4e-5), free="bend")
+    assert result.values["bend"][0] == pytest.approx(1.6e-5, rel=0.05)
+
+
+def test_shear_from_a_strip_is_not_identifiable(cotton, strips):
+    with pytest.warns(fitting.IdentifiabilityWarning, match="shear"):
+        result = fitting.fit("cantilever", scan(strips["warp"]), fabric=cotton, free=("bend", "shear"), maxiter=8)
+    assert not result.identifiable["shear"] and result.identifiable["bend"]
+
+
+def test_save_report_and_checkpoint_resume(cotton, strips, tmp_path):
+    pts = scan(strips["warp"])
+    ckpt = tmp_path / "fit.checkpoint.h5"
+    seen = []
+    with pytest.raises(fitting.FitInterrupted):
+        fitting.fit("cantilever", pts, fabric=cotton.replace(bend=5e-5), checkpoint=ckpt,
+                    progress=seen.append, should_stop=lambda: len(seen) >= 3)
+    free, best, history = fitting.read_checkpoint(ckpt)  # complete, readable
+    assert free == ("bend",) and len(history) == 3
+    assert float(best.bend[0]) == pytest.approx(min(history, key=lambda h: h["loss"])["bend_warp_N_m"])
+    result = fitting.fit("cantilever", pts, fabric=cotton.replace(bend=5e-5), checkpoint=ckpt, resume=True)
+    assert result.converged and result.history[:3] == history
+    assert result.values["bend"][0] == pytest.approx(1.6e-5, rel=0.02)
+
+    out = result.save(tmp_path / "fit.h5")
+    with h5py.File(out) as f:
+        assert f.attrs["free"] == "bend" and f.attrs["converged"]
+        assert f["values/bend"].shape == (2,) and f["stderr/bend"].shape == (2,)
+        assert f["terms/0/target"].shape == (M, 3) and "positions" in f["terms/0"]
+        assert len(f["history/loss"]) == len(result.history)
+        assert f.attrs["fabric/bend_warp_N_m"] == pytest.approx(result.values["bend"][0])
+    png = result.report(tmp_path / "fit.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "bend_warp" in result.summary() and "±" in result.summary() and "KES B" in result.summary()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.checkpoint.h5", "fit.h5", "fit.png"]
+
+
+@pytest.mark.parametrize("free,match", [
+    (("bend", "bend_warp"), "choose one"), (("thickness",), "unknown parameter"), ((), "nothing to fit"),
+    (("bend", "bend"), "twice"),
+])
+def test_bad_free_names(cotton, free, match):
+    with pytest.raises(ValueError, match=match):
+        fitting.fit("cantilever", np.zeros((5, 3)), fabric=cotton, free=free)
+
+
+@pytest.mark.parametrize("target,match", [
+    (np.full((10, 3), np.nan), "NaN"), (np.zeros((10, 2)), "shadow|theta"), (np.zeros((0, 3)), "empty|at least"),
+    ("/no/such/scan.ply", "no such file"),
+])
+def test_bad_targets(cotton, target, match):
+    with pytest.raises((ValueError, FileNotFoundError), match=match):
+        fitting.fit("cantilever", target, fabric=cotton)
+
+
+def test_target_in_millimetres_is_caught(cotton, strips):
+    with pytest.raises(ValueError, match="millimetres"):
+        fitting.fit("cantilever", 1e3 * scan(strips["warp"]), fabric=cotton)
+
+
+# ------------------------------------------------------------------------------ losses
+def test_point_to_surface_matches_trimesh(strips):
+    d = strips["warp"]
+    rng = np.random.default_rng(0)
+    pts = np.asarray(d.positions)[rng.choice(d.positions.shape[0], 50)] + rng.normal(0, 2e-3, (50, 3))
+    ours = np.asarray(losses.point_to_surface(pts, d.positions, d.faces))
+    # reference: the nearest of a dense barycentric sampling of every triangle
+    a, b = np.meshgrid(np.linspace(0, 1, 41), np.linspace(0, 1, 41))
+    keep = a + b <= 1
+    w = np.stack([1 - a[keep] - b[keep], a[keep], b[keep]], 1)
+    tri = np.asarray(d.positions)[np.asarray(d.faces)]
+    samples = np.einsum("sk,fkc->fsc", w, tri).reshape(-1, 3)
+    reference = np.sqrt(((pts[:, None] - samples[None]) ** 2).sum(-1).min(1))
+    assert np.all(ours <= reference + 1e-12) and np.all(reference - ours < 1e-4)  # h/40 = 0.13 mm
+
+
+def test_robust_residuals():
+    r = np.array([0.01, 1.0, 30.0])
+    rho = np.asarray(losses.robust(r))
+    assert rho[0] == pytest.approx(0.01, rel=1e-4) and rho[1] == pytest.approx(1.0, rel=0.03)
+    assert rho[2] ** 2 < 0.25 * 30.0**2  # an outlier counts linearly, not quadratically
+
+
+def test_align_phase_finds_rotation_and_mirror():
+    theta = 2 * np.pi * np.arange(360) / 360
+    model = 0.12 + 0.02 * np.cos(7 * theta + 0.3) + 0.005 * np.sin(2 * theta)
+    r = 0.12 + 0.02 * np.cos(7 * (-theta) + 0.3) + 0.005 * np.sin(2 * (-theta))  # mirrored ...
+    r = np.roll(r, -40)  # ... and rotated by −40°
+    covered = np.ones(360, bool)
+    covered[100:250] = False  # a partial scan
+    angle, mirror = losses.align_phase(r, covered, model)
+    assert mirror
+    s = round(np.degrees(angle)) % 360
+    t, c = np.roll(r[::-1], s), np.roll(covered[::-1], s)
+    np.testing.assert_allclose(t[c], model[c], atol=1e-12)
+    # the same without the mirror
+    angle, mirror = losses.align_phase(np.roll(model, -40), covered, model)
+    assert not mirror and np.degrees(angle) == pytest.approx(40)
+
+
+def test_cusick_contour_is_rotation_invariant(cotton):
+    from fitting.terms import make_term
+
+    d = lab.cusick(cotton, resolution=0.012)
+    _, r = lab.shadow_profile(d, 360)
+    turned = fitting.ShadowContour(theta=-(2 * np.pi * np.arange(360) / 360 + 1.234), radius=np.asarray(r))
+    term, q = make_term("cusick", turned, {"resolution": 0.012, "noise": 1e-3}, cotton, 5e-4)
+    assert np.max(np.abs(np.asarray(term.residuals(term.drape(cotton), q)))) < 0.5  # < 0.5 mm
+
+
+@pytest.mark.slow
+def test_cusick_bend_from_another_drape(cotton):
+    # the measured drape has other folds (seed 7) than the simulation (seed 0)
+    _, r = lab.shadow_profile(lab.cusick(cotton, seed=7), 360)
+    result = fitting.fit("cusick", np.asarray(r) + np.random.default_rng(0).normal(0, 1e-3, 360),
+                         fabric=cotton.replace(bend=cotton.bend * 2), free=("bend",), noise=1e-3)
+    assert result.values["bend"][0] == pytest.approx(1.6e-5, rel=0.15)
