@@ -65,7 +65,32 @@ def _parser() -> argparse.ArgumentParser:
     drape.add_argument("--support-diameter", type=_number, default=0.18, help="Cusick support disc, m")
     drape.add_argument("--seed", type=int, default=0, help="Cusick: symmetry-breaking seed")
 
-    demo = sub.add_parser("demo", help="the main job on a built-in default fabric")
+    fit = sub.add_parser("fit", help="calibrate a fabric to a measured drape (writes .h5 + .png report)")
+    fit.add_argument("scene", choices=["cantilever", "cusick"])
+    fit.add_argument("--target", required=True,
+                     help="measurement: scan (.ply .obj .stl .xyz .csv .h5, m) or Cusick shadow "
+                          "(radii .csv/.h5, or an image with --pixel-size)")
+    fit.add_argument("--out", required=True, help="fit result, .h5 (the report goes next to it as .png)")
+    fit.add_argument("--free", default="bend", help="parameters to fit, comma-separated (default bend): "
+                     "density, stretch, stretch_warp, stretch_weft, shear, bend, bend_warp, bend_weft")
+    fit.add_argument("--fabric", default=DEFAULT_FABRIC, help="named fabric for the start values")
+    fit.add_argument("--density", type=_number, help="areal density, kg/m² (start value, or known)")
+    fit.add_argument("--stretch", type=_floats, help="tensile stiffness, N/m (or warp,weft)")
+    fit.add_argument("--shear", type=_number, help="shear stiffness, N/m")
+    fit.add_argument("--bend", type=_floats, help="bending rigidity, N·m (or warp,weft)")
+    fit.add_argument("--direction", choices=["warp", "weft", "bias"], default="warp",
+                     help="cantilever: grain along the strip")
+    fit.add_argument("--length", type=_number, default=0.15, help="cantilever overhang, m")
+    fit.add_argument("--width", type=_number, default=0.025, help="cantilever strip width, m")
+    fit.add_argument("--specimen-diameter", type=_number, default=0.30, help="Cusick specimen, m")
+    fit.add_argument("--support-diameter", type=_number, default=0.18, help="Cusick support disc, m")
+    fit.add_argument("--pixel-size", type=_number, help="shadow image: m per pixel")
+    fit.add_argument("--noise", type=_number, default=5e-4, help="measurement noise, m (default 0.5 mm)")
+    fit.add_argument("--starts", type=int, default=1, help="multi-start: number of start points")
+    fit.add_argument("--maxiter", type=int, default=40, help="BFGS iterations at most")
+    fit.add_argument("--resume", action="store_true", help="continue an interrupted fit from its checkpoint")
+
+    demo = sub.add_parser("demo", help="the main job on a built-in default: calibrate the example fabric")
     demo.add_argument("--out-dir", default="clothjax-demo", help="folder for the results")
 
     sub.add_parser("fabrics", help="list the built-in fabrics")
@@ -96,8 +121,8 @@ def _fabric(args):
     fabrics = named_fabrics()
     if args.fabric not in fabrics:
         raise UsageError(f"unknown fabric {args.fabric!r}: choose from {', '.join(fabrics)}")
-    changes = {k: getattr(args, k) for k in ("density", "stretch", "shear", "bend", "damping")
-               if getattr(args, k) is not None}
+    changes = {k: getattr(args, k, None) for k in ("density", "stretch", "shear", "bend", "damping")}
+    changes = {k: v for k, v in changes.items() if v is not None}
     return fabrics[args.fabric].replace(**changes)
 
 
@@ -148,20 +173,121 @@ def _cmd_drape(args):
     print(f"{args.scene}: {_report(drape)}; wrote {out}")
 
 
-def _cmd_demo(args):
-    from . import named_fabrics
+class _FitProgress:
+    """One line per loss evaluation on stderr."""
+
+    def __init__(self, free):
+        self.free, self.start = free, time.perf_counter()
+
+    def __call__(self, record):
+        values = ", ".join(f"{k.split('_N')[0].split('_kg')[0]} {v:.4g}" for k, v in record.items()
+                           if any(k.startswith(f.split("_")[0]) for f in self.free) and k != "loss")
+        loss = record["loss"]
+        loss = "drape did not settle" if loss >= 1e12 else f"loss {loss:.5g}"
+        print(f"  eval {record['eval']:3d}: {loss}; {values}  [{time.perf_counter() - self.start:.0f} s]",
+              file=sys.stderr, flush=True)
+
+
+def _run_interruptible(fn):
+    """Run fn(should_stop) in a worker thread; SIGINT/SIGTERM ask it to stop at the next
+    evaluation (JAX computations cannot be interrupted from the main thread otherwise)."""
+    import signal
+    import threading
+
+    stop = threading.Event()
+    outcome = {}
+
+    def work():
+        try:
+            outcome["value"] = fn(stop.is_set)
+        except BaseException as e:  # re-raised in the main thread
+            outcome["error"] = e
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in handlers:
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        worker = threading.Thread(target=work, daemon=True)
+        worker.start()
+        while worker.is_alive():
+            worker.join(0.2)
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
+def _fit_outputs(out: Path) -> tuple[Path, Path]:
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise UsageError(f"the fit result is written as HDF5: --out must end in .h5, got {out}")
+    if not out.parent.is_dir():
+        raise UsageError(f"output folder {out.parent} does not exist")
+    return out.with_suffix(".png"), out.with_name(out.stem + ".checkpoint.h5")
+
+
+def _run_fit(measurements, fabric, free, out: Path, resume=False, **options) -> int:
+    import fitting
+
+    report, checkpoint = _fit_outputs(out)
+    free = fitting.parameters.check_free(free)
+    print(f"clothjax: fitting {', '.join(free)}, starting from {_describe(fabric)}", file=sys.stderr)
+    result = _run_interruptible(lambda should_stop: fitting.fit_joint(
+        measurements, fabric=fabric, free=free, progress=_FitProgress(free),
+        checkpoint=checkpoint, resume=resume, should_stop=should_stop, **options))
+    result.save(out)
+    result.report(report)
+    checkpoint.unlink(missing_ok=True)
+    print(result.summary())
+    print(f"wrote {out} and {report}")
+    if not result.converged:
+        print(f"clothjax: warning: the fit {result.message}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _cmd_fit(args) -> int:
+    import fitting
+
+    out = Path(args.out)
+    _fit_outputs(out)
+    fitting.parameters.check_free(args.free)
+    kwargs = {"noise": args.noise}
+    if args.scene == "cantilever":
+        kwargs.update(length=args.length, width=args.width, direction=args.direction)
+    else:
+        kwargs.update(specimen_diameter=args.specimen_diameter, support_diameter=args.support_diameter)
+        if args.pixel_size is not None:
+            kwargs["pixel_size"] = args.pixel_size
+    target = fitting.load_target(args.target, pixel_size=args.pixel_size)
+    # fail on the measurement before announcing any work
+    scale = args.length if args.scene == "cantilever" else args.specimen_diameter / 2
+    fitting.check_units(target, scale, what=f"the {args.scene} scene")
+    return _run_fit([(args.scene, target, kwargs)], _fabric(args), args.free, out, resume=args.resume,
+                    starts=args.starts, maxiter=args.maxiter)
+
+
+DEMO_FREE = ("bend_warp", "bend_weft")
+
+
+def _cmd_demo(args) -> int:
+    import fitting
 
     out = Path(args.out_dir)
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    fabric = named_fabrics()[DEFAULT_FABRIC]
-    print(f"clothjax demo: Cusick drape of the built-in {DEFAULT_FABRIC} ({_describe(fabric)})", file=sys.stderr)
-    ns = argparse.Namespace(specimen_diameter=0.30, support_diameter=0.18, resolution=None, seed=0)
-    drape = _drape("cusick", fabric, ns, "Cusick 30 cm on 18 cm")
-    for suffix in (".h5", ".png"):
-        drape.save(out / f"cusick{suffix}")
-    print(f"Cusick: {_report(drape)}; wrote {out / 'cusick.h5'} and {out / 'cusick.png'}")
+    truth = fitting.example_fabric()
+    # the lab knows the weight and (from KES-F) the in-plane stiffnesses; bending starts
+    # from a generic guess
+    start = truth.replace(bend=3e-5)
+    print("clothjax demo: calibrating a cotton from its built-in measurements (warp and weft cantilever "
+          "scans, a Cusick shadow); the first run spends a minute compiling", file=sys.stderr)
+    code = _run_fit(fitting.example_measurements(), start, DEMO_FREE, out / "fit.h5")
+    t = truth.bend.tolist()
+    print(f"(the example was simulated with bend {t[0]:.3g}/{t[1]:.3g} N·m, shear {float(truth.shear):g} N/m)")
+    return code
 
 
 def _describe(fabric) -> str:
@@ -192,9 +318,8 @@ def error_message(exc: BaseException) -> str:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
-        commands = {"drape": _cmd_drape, "demo": _cmd_demo, "fabrics": _cmd_fabrics}
-        commands[args.command](args)
-        return 0
+        commands = {"drape": _cmd_drape, "demo": _cmd_demo, "fabrics": _cmd_fabrics, "fit": _cmd_fit}
+        return commands[args.command](args) or 0
     except UsageError as e:
         print(f"clothjax: error: {e}", file=sys.stderr)
         return 2
@@ -205,6 +330,9 @@ def main(argv: list[str] | None = None) -> int:
         print("clothjax: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # a failed simulation: say what, no traceback
+        if type(e).__name__ == "FitInterrupted":  # the checkpoint is complete
+            print(f"clothjax: {e}", file=sys.stderr)
+            return 130
         print(f"clothjax: failed: {error_message(e)}", file=sys.stderr)
         return 1
 

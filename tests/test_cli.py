@@ -44,3 +44,69 @@ def test_failed_solve_exit_1(tmp_path, capsys):
 
     code = cli.main(["fabrics"])
     assert code == 0 and "cotton" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------ clothjax fit
+@pytest.fixture(scope="module")
+def strip_scan(tmp_path_factory):
+    import numpy as np
+    import trimesh
+
+    import clothjax as cj
+    from clothjax import lab
+
+    drape = lab.cantilever(cj.named_fabrics()["cotton"])
+    pts, _ = trimesh.sample.sample_surface(drape.to_trimesh(), 1200, seed=0)
+    pts = pts[pts[:, 0] > 0][:300] + np.random.default_rng(0).normal(0, 5e-4, (300, 3))
+    path = tmp_path_factory.mktemp("scan") / "warp.xyz"
+    np.savetxt(path, pts)
+    return path
+
+
+def test_fit_interrupt_resume(tmp_path, strip_scan):
+    import signal
+    import time
+
+    out = tmp_path / "fit.h5"
+    cmd = [sys.executable, "-m", "clothjax.cli", "fit", "cantilever", "--target", str(strip_scan),
+           "--bend", "6e-5", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in proc.stderr:  # interrupt once the fit is under way
+        if "eval   2" in line:
+            proc.send_signal(signal.SIGINT)
+            break
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130 and "resume" in err and "Traceback" not in err
+    assert not out.exists() and (tmp_path / "fit.checkpoint.h5").exists()
+
+    done = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "bend_warp" in done.stdout and "±" in done.stdout and "bending length" in done.stdout
+    assert out.exists() and (tmp_path / "fit.png").exists() and not (tmp_path / "fit.checkpoint.h5").exists()
+    import h5py
+
+    with h5py.File(out) as f:
+        assert f.attrs["fabric/bend_warp_N_m"] == pytest.approx(1.6e-5, rel=0.03)
+        assert f["history/eval"][0] == 1 and len(f["history/loss"]) > 2  # the history carried over
+
+
+@pytest.mark.parametrize("target,match", [
+    ("missing.ply", "no such file"), ("bad.xyz", "NaN"), ("mm.xyz", "millimetres"),
+])
+def test_fit_bad_target(tmp_path, capsys, strip_scan, target, match):
+    import numpy as np
+
+    pts = np.loadtxt(strip_scan)
+    np.savetxt(tmp_path / "mm.xyz", pts * 1e3)
+    pts[3, 1] = np.nan
+    np.savetxt(tmp_path / "bad.xyz", pts)
+    code = main(["fit", "cantilever", "--target", str(tmp_path / target), "--out", str(tmp_path / "f.h5")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and match in err and "\n" not in err
+    assert not (tmp_path / "f.h5").exists() and not (tmp_path / "f.png").exists()
+
+
+def test_fit_bad_free(tmp_path, capsys, strip_scan):
+    code = main(["fit", "cantilever", "--target", str(strip_scan), "--free", "bend,colour",
+                 "--out", str(tmp_path / "f.h5")])
+    assert code == 2 and "unknown parameter 'colour'" in capsys.readouterr().err
