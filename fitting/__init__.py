@@ -12,7 +12,7 @@ optimiser is `jax.scipy.optimize.minimize` (BFGS) in log-parameters.
 """
 
 from .examples import example_fabric, example_measurements
-from .fit import FitInterrupted, FitResult, IdentifiabilityWarning, fit, fit_joint, read_checkpoint
+from .calibrate import FitInterrupted, FitResult, IdentifiabilityWarning, fit, fit_joint, read_checkpoint
 from .parameters import FREE, Parameters
 from .targets import PointCloud, ShadowContour, check_units, load_target
 

@@ -5,9 +5,9 @@
   nothing);
 - `robust`: pseudo-Huber residuals, so a few stray scan points (a clamp, the table) do not
   drag the fit;
-- `sorted_radii` and `align_phase`: Cusick folds form at random angles, so a shadow contour
-  is compared by its sorted radius profile (invariant to rotation and mirroring), and a 3D
-  scan is first rotated about the vertical axis onto the simulated folds.
+- `sorted_radii` and `binned_profile`: Cusick folds form at random angles, so shadows are
+  compared by their sorted radius profiles (invariant to rotation and mirroring); a 3D
+  scan's shadow is its outermost radius per angular bin.
 
 All functions are pure JAX and differentiable in the simulated positions.
 """
@@ -102,30 +102,4 @@ def binned_profile(points: np.ndarray, n_angles: int = 360) -> tuple[np.ndarray,
     return radius, covered
 
 
-def align_phase(target_radius: np.ndarray, covered: np.ndarray, model_radius: np.ndarray) -> tuple[float, bool]:
-    """The rotation about the vertical axis (and whether to mirror y → −y first) that best
-    lays a measured shadow profile onto a simulated one (least squares over covered bins).
-
-    Returns (angle in radians to rotate the measured points by, mirror)."""
-    n = len(model_radius)
-    best = (np.inf, 0.0, False)
-    for mirror in (False, True):
-        t = target_radius[::-1] if mirror else target_radius
-        c = covered[::-1] if mirror else covered  # y → −y sends bin k to bin n − 1 − k
-        for s in range(n):
-            # rotating the measured points by +s bins moves bin k to k + s
-            err = np.mean((np.roll(t, s) - model_radius)[np.roll(c, s)] ** 2)
-            if err < best[0]:
-                best = (err, 2 * np.pi * s / n, mirror)
-    return best[1], best[2]
-
-
-def rotate_z(points: Float[Array, "M 3"], angle) -> Float[Array, "M 3"]:
-    """Points rotated by `angle` (rad) about the vertical axis."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    x, y = points[:, 0], points[:, 1]
-    return jnp.stack([c * x - s * y, s * x + c * y, points[:, 2]], -1)
-
-
-__all__ = ["align_phase", "binned_profile", "point_to_surface", "robust", "rotate_z", "sorted_radii",
-           "triangle_distance2"]
+__all__ = ["binned_profile", "point_to_surface", "robust", "sorted_radii", "triangle_distance2"]

@@ -95,7 +95,6 @@ def save_h5(result, path: Path) -> Path:
             f.create_dataset(f"stderr/{name}", data=np.asarray(result.stderr[name]))
             f["values"].attrs[f"{name}/identifiable"] = result.identifiable[name]
         f.create_dataset("correlation", data=np.asarray(result.correlation))
-        f.create_dataset("nuisance", data=np.asarray(result.nuisance))
         hist = result.history
         if hist:
             for key in hist[0]:

@@ -4,19 +4,18 @@ A `Term` ties a scene (`"cantilever"`, `"cusick"` or a callable `fabric -> Drape
 target (`PointCloud` or `ShadowContour`) and gives the residual vector, in units of the
 measurement noise, that the fit drives to zero:
 
-- a point cloud against any scene: robust point-to-surface distances of every measured
-  point (one-sided, so partial scans are fine). For Cusick, whose folds form at random
-  angles, the measured points are first laid onto the simulated folds by a rotation about
-  the vertical axis (and a mirror if that fits better): the rotation angle is found from
-  the shadow profiles at the start and then fitted with the fabric, as a nuisance
-  parameter;
-- a shadow contour against a Cusick scene: block means of the sorted radius profiles
-  (rotation and mirror invariant, `shadow_quantiles`) of the measured and simulated
-  shadows, with a noise that adds the spread between repeats of the test (`fold_spread`).
+- a point cloud against a cantilever or a custom scene: robust point-to-surface distances
+  of every measured point (one-sided, so partial scans are fine);
+- anything against a Cusick scene, whose folds form at random angles and in a pattern no
+  simulation reproduces exactly: block means of the sorted radii of the shadow
+  (`shadow_quantiles`, invariant to rotation, mirroring and where the folds fell). A 3D
+  scan gives its shadow as the outermost radius in each angular bin it covers. The noise
+  adds the spread between repeats of the test (`fold_spread`).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import equinox as eqx
@@ -27,7 +26,7 @@ from jaxtyping import Array, Float
 from clothjax import Drape, Fabric, lab
 
 from . import losses
-from .targets import PointCloud, ShadowContour, check_units, load_target
+from .targets import ShadowContour, check_units, load_target
 
 SCENES = ("cantilever", "cusick")
 
@@ -78,14 +77,12 @@ class Term(eqx.Module):
         scene: "cantilever", "cusick" or a callable fabric -> Drape (static).
         kwargs: the scene's keyword arguments as sorted (name, value) pairs (static).
         kind: "points" or "contour" (static).
-        data: (M, 3) measured points, m (mirrored if `mirror`), or (360,) sorted shadow radii, m.
-        noise: measurement noise σ, m: residuals are distances / σ. For a shadow contour it
+        data: (M, 3) measured points, m, or (QUANTILES,) shadow summary, m.
+        noise: measurement noise σ, m: residuals are distances / σ. For a shadow it
             includes the spread between repeats of the test (fold patterns differ).
-        phased: whether a rotation about the vertical axis is fitted (Cusick point clouds).
-        mirror: whether the measured points were mirrored (y → −y) to match the folds.
-        start: for Cusick, the drape at the start fabric: every evaluation continues from
-            its folds, so the loss is smooth in the fabric (a Cusick specimen is
-            multistable: re-forming folds from scratch would jump between fold patterns).
+        start: for Cusick, a drape whose folds every evaluation continues from, so the loss
+            is smooth in the fabric (re-forming folds from scratch would jump between fold
+            patterns of the multistable specimen).
     """
 
     scene: str | Callable = eqx.field(static=True)
@@ -93,13 +90,7 @@ class Term(eqx.Module):
     kind: str = eqx.field(static=True)
     data: Float[Array, "..."]
     noise: Float[Array, ""]
-    phased: bool = eqx.field(static=True)
-    mirror: bool = eqx.field(static=True)
     start: Float[Array, "N 3"] | None = None
-
-    @property
-    def n_nuisance(self) -> int:
-        return int(self.phased)
 
     @property
     def size(self) -> int:
@@ -108,22 +99,15 @@ class Term(eqx.Module):
     def drape(self, fabric: Fabric) -> Drape:
         return run_scene(self.scene, fabric, self.kwargs, self.start)
 
-    def residuals(self, drape: Drape, nuisance: Float[Array, " q"]) -> Float[Array, " M"]:
+    def residuals(self, drape: Drape) -> Float[Array, " M"]:
         """Robust residuals (units of the noise) of `drape` against the measurement; NaN
         where the drape did not settle."""
         if self.kind == "contour":
             _, r = lab.shadow_profile(drape, N_ANGLES)
             raw = (shadow_quantiles(r) - self.data) / self.noise
         else:
-            points = losses.rotate_z(self.data, nuisance[0]) if self.phased else self.data
-            raw = losses.point_to_surface(points, drape.positions, drape.faces) / self.noise
+            raw = losses.point_to_surface(self.data, drape.positions, drape.faces) / self.noise
         return jnp.where(drape.converged, losses.robust(raw), jnp.nan)
-
-    def aligned_target(self, nuisance) -> np.ndarray:
-        """The measured points as compared with the drape (rotated onto its folds), m."""
-        if self.kind != "points":
-            return np.asarray(self.data)
-        return np.asarray(losses.rotate_z(self.data, nuisance[0]) if self.phased else self.data)
 
 
 def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape) -> float:
@@ -141,11 +125,11 @@ def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape) -> float:
     return float(np.sqrt(np.mean(np.square(diffs)) / 2))
 
 
-def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> tuple[Term, np.ndarray]:
-    """Build a Term from user input; returns it and its initial nuisance parameters.
+def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
+    """Build a Term from user input.
 
     Runs the scene once at the start fabric (to check the target's units against the
-    drape and to align a Cusick scan's phase)."""
+    drape, and for Cusick to have folds to continue from)."""
     if not (isinstance(scene, str) and scene in SCENES) and not callable(scene):
         raise ValueError(f"scene must be one of {', '.join(SCENES)} or a callable fabric -> Drape, got {scene!r}")
     kwargs = dict(kwargs)
@@ -161,21 +145,48 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> tuple
     if isinstance(target, ShadowContour):
         if scene == "cantilever":
             raise ValueError("a shadow contour is a Cusick measurement: fit it with the cusick scene")
-        data = np.asarray(shadow_quantiles(jnp.asarray(target.resample(N_ANGLES))))
-        noise = float(np.hypot(noise, fold_spread(scene, start, kwargs, drape)))
-        return Term(scene, items, "contour", jnp.asarray(data), jnp.asarray(noise), False, False,
-                    continue_from), np.zeros(0)
-    assert isinstance(target, PointCloud)
-    points = np.asarray(target.points, float)
-    if scene != "cusick":
-        return Term(scene, items, "points", jnp.asarray(points), jnp.asarray(noise), False, False), np.zeros(0)
-    radius, covered = losses.binned_profile(points, N_ANGLES)  # Cusick scan from here on
-    _, model = lab.shadow_profile(drape, N_ANGLES)
-    angle, mirror = losses.align_phase(radius, covered, np.asarray(model))
-    if mirror:
-        points = points * np.array([1.0, -1.0, 1.0])
-    return (Term(scene, items, "points", jnp.asarray(points), jnp.asarray(noise), True, mirror, continue_from),
-            np.array([angle]))
+        radii = target.resample(N_ANGLES)
+    elif scene == "cusick":
+        radii = scan_shadow(target.points)
+    else:
+        return Term(scene, items, "points", jnp.asarray(target.points), jnp.asarray(noise))
+    data = np.asarray(shadow_quantiles(jnp.asarray(radii)))
+    noise = float(np.hypot(noise, fold_spread(scene, start, kwargs, drape)))
+    return Term(scene, items, "contour", jnp.asarray(data), jnp.asarray(noise), continue_from)
 
 
-__all__ = ["N_ANGLES", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "run_scene", "shadow_quantiles"]
+MIN_COVERAGE = 0.25
+"""A Cusick scan must see at least this fraction of the rim (a few folds)."""
+
+
+def scan_shadow(points: np.ndarray) -> np.ndarray:
+    """The shadow radii of a Cusick scan, m, (N_ANGLES,): the outermost horizontal radius in
+    each angular bin the scan covers, resampled over sorted order so that a partial scan
+    stands for the whole rim (its folds are a sample of the drape's). The scan must be
+    dense enough to catch the hem in every degree of the rim it covers (tens of thousands
+    of points, as structured-light scanners give)."""
+    radius, covered = losses.binned_profile(points, N_ANGLES)
+    if covered.mean() < MIN_COVERAGE:
+        raise ValueError(f"the Cusick scan covers only {covered.mean():.0%} of the rim's angles: "
+                         f"need at least {MIN_COVERAGE:.0%} (several folds)")
+    if covered.mean() < 0.9:
+        warnings.warn(f"the Cusick scan covers {covered.mean():.0%} of the rim: its shadow is compared as if the "
+                      "folds it shows were typical of the whole drape, which biases the fit if they are not",
+                      stacklevel=4)
+    r = np.sort(radius[covered])
+    return np.interp(np.linspace(0, 1, N_ANGLES), np.linspace(0, 1, r.size), r)
+
+
+def refold(term: Term, fabric: Fabric) -> Term:
+    """The term with its Cusick folds formed afresh (seeded, as `lab.cusick` does) at
+    `fabric`; a term without folds is returned unchanged.
+
+    Continuation keeps the fold pattern of the start fabric; if the fitted fabric forms
+    another pattern (say 8 folds, not 7), only refolding lets the fit find it."""
+    if term.start is None:
+        return term
+    return eqx.tree_at(lambda t: t.start, term, run_scene(term.scene, fabric, term.kwargs).positions)
+
+
+__all__ = ["MIN_COVERAGE", "N_ANGLES", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "run_scene",
+           "scan_shadow", "shadow_quantiles"]

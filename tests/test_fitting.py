@@ -151,31 +151,14 @@ def test_robust_residuals():
     assert rho[2] ** 2 < 0.25 * 30.0**2  # an outlier counts linearly, not quadratically
 
 
-def test_align_phase_finds_rotation_and_mirror():
-    theta = 2 * np.pi * np.arange(360) / 360
-    model = 0.12 + 0.02 * np.cos(7 * theta + 0.3) + 0.005 * np.sin(2 * theta)
-    r = 0.12 + 0.02 * np.cos(7 * (-theta) + 0.3) + 0.005 * np.sin(2 * (-theta))  # mirrored ...
-    r = np.roll(r, -40)  # ... and rotated by −40°
-    covered = np.ones(360, bool)
-    covered[100:250] = False  # a partial scan
-    angle, mirror = losses.align_phase(r, covered, model)
-    assert mirror
-    s = round(np.degrees(angle)) % 360
-    t, c = np.roll(r[::-1], s), np.roll(covered[::-1], s)
-    np.testing.assert_allclose(t[c], model[c], atol=1e-12)
-    # the same without the mirror
-    angle, mirror = losses.align_phase(np.roll(model, -40), covered, model)
-    assert not mirror and np.degrees(angle) == pytest.approx(40)
-
-
 def test_cusick_contour_is_rotation_invariant(cotton):
     from fitting.terms import make_term
 
     d = lab.cusick(cotton, resolution=0.012)
     _, r = lab.shadow_profile(d, 360)
     turned = fitting.ShadowContour(theta=-(2 * np.pi * np.arange(360) / 360 + 1.234), radius=np.asarray(r))
-    term, q = make_term("cusick", turned, {"resolution": 0.012, "noise": 1e-3}, cotton, 5e-4)
-    assert np.max(np.abs(np.asarray(term.residuals(term.drape(cotton), q)))) < 0.5  # < 0.5 mm
+    term = make_term("cusick", turned, {"resolution": 0.012, "noise": 1e-3}, cotton, 5e-4)
+    assert np.max(np.abs(np.asarray(term.residuals(term.drape(cotton))))) < 1e-3 / float(term.noise)
 
 
 @pytest.mark.slow
@@ -185,3 +168,22 @@ def test_cusick_bend_from_another_drape(cotton):
     result = fitting.fit("cusick", np.asarray(r) + np.random.default_rng(0).normal(0, 1e-3, 360),
                          fabric=cotton.replace(bend=cotton.bend * 2), free=("bend",), noise=1e-3)
     assert result.values["bend"][0] == pytest.approx(1.6e-5, rel=0.15)
+
+
+def test_cusick_scan_any_rotation(cotton):
+    # a dense 3D scan of a Cusick drape, turned and mirrored: compared by its shadow
+    d = lab.cusick(cotton, resolution=0.012, seed=1)
+    pts, _ = trimesh.sample.sample_surface(d.to_trimesh(), 40000, seed=0)
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) > 0.095]  # the overhang
+    pts = pts * np.array([1, -1, 1]) + np.random.default_rng(0).normal(0, 5e-4, pts.shape)
+    c, s = np.cos(2.0), np.sin(2.0)
+    pts = pts @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T
+    result = fitting.fit("cusick", pts, fabric=cotton.replace(bend=cotton.bend * 1.6), free=("bend",),
+                         resolution=0.012, seed=1)
+    assert result.converged, result.message
+    assert abs(result.values["bend"][0] - 1.6e-5) < 3 * result.stderr["bend"][0]
+
+
+def test_not_converged_is_reported(cotton, strips):
+    result = fitting.fit("cantilever", scan(strips["warp"]), fabric=cotton.replace(bend=cotton.bend * 3), maxiter=1)
+    assert not result.converged and "did not converge" in result.message

@@ -11,8 +11,8 @@ over log-factors x of the free parameters (`Parameters`), with `jax.scipy.optimi
 
 Uncertainty: at the optimum the residual Jacobian J (central differences in x, one batch
 of drapes) gives the Gauss–Newton covariance (Σ_t J_tᵀ J_t / s_t²)⁻¹, where s_t² is the
-residual variance of term t (so each measurement is weighted by how well it is actually
-fitted, not only by its stated noise); standard errors in SI follow by the delta method
+residual variance of term t in units of its stated noise, but at least 1 (a measurement is
+trusted to its stated noise at best, less if it fits worse); standard errors in SI follow by the delta method
 (σ_θ = θ σ_x). Residuals are treated as independent: a Cusick contour is therefore reduced
 to a few block means (`terms.QUANTILES`), and its noise includes the spread between
 repeats of the test.
@@ -40,13 +40,16 @@ from clothjax import Drape, Fabric
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
 from .parameters import LIMIT, Parameters, check_free
-from .terms import Term, make_term
+from .terms import Term, make_term, refold
 
 UNIDENTIFIABLE = 0.5
 """Relative standard error above which a parameter is reported as not identifiable."""
 
 RESTARTS = 3
 """BFGS restarts after a failed line search."""
+
+FOLD_ROUNDS = 2
+"""Times a fit with Cusick terms re-forms the folds at the fitted fabric and refits."""
 
 FD_STEP = 1e-3
 """Central-difference step in log-parameters for the uncertainty Jacobian."""
@@ -70,33 +73,23 @@ class FitInterrupted(Exception):
 # ------------------------------------------------------------------------------ the problem
 class Problem(eqx.Module):
     """The free parameters and the measurement terms: residuals and loss as functions of
-    the optimisation vector x = (log-factors (p,), nuisance parameters of each term)."""
+    the log-factors x (p,)."""
 
     params: Parameters
     terms: tuple[Term, ...]
 
     @property
     def size(self) -> int:
-        return self.params.size + sum(t.n_nuisance for t in self.terms)
-
-    def _split(self, x):
-        p = self.params.size
-        parts, k = [], p
-        for t in self.terms:
-            parts.append(x[k:k + t.n_nuisance])
-            k += t.n_nuisance
-        return x[:p], parts
+        return self.params.size
 
     def drapes(self, x) -> tuple[Drape, ...]:
-        logf, _ = self._split(x)
-        fabric = self.params.fabric(logf)
+        fabric = self.params.fabric(x)
         return tuple(t.drape(fabric) for t in self.terms)
 
     def residuals(self, x, drapes=None):
         """All residuals, concatenated (M,); NaN where a drape did not settle."""
         drapes = self.drapes(x) if drapes is None else drapes
-        _, nuisance = self._split(x)
-        return jnp.concatenate([t.residuals(d, q) for t, d, q in zip(self.terms, drapes, nuisance)])
+        return jnp.concatenate([t.residuals(d) for t, d in zip(self.terms, drapes)])
 
     def loss(self, x):
         r = self.residuals(x)
@@ -105,15 +98,14 @@ class Problem(eqx.Module):
         value = 0.5 * jnp.mean(jnp.where(jnp.isfinite(r), r, 0.0) ** 2)
         return jnp.where(ok, value, 1e12)
 
-    def bounded(self, y):
+    @staticmethod
+    def bounded(y):
         """x from the optimiser's y: log-factors saturate at ±LIMIT (×/÷ 1000 from the start)."""
-        p = self.params.size
-        return jnp.concatenate([LIMIT * jnp.tanh(y[:p] / LIMIT), y[p:]])
+        return LIMIT * jnp.tanh(y / LIMIT)
 
-    def unbounded(self, x):
-        p = self.params.size
-        xf = np.clip(np.asarray(x[:p]), -0.999 * LIMIT, 0.999 * LIMIT)
-        return jnp.concatenate([jnp.asarray(LIMIT * np.arctanh(xf / LIMIT)), jnp.asarray(x[p:])])
+    @staticmethod
+    def unbounded(x):
+        return jnp.asarray(LIMIT * np.arctanh(np.clip(np.asarray(x), -0.999 * LIMIT, 0.999 * LIMIT) / LIMIT))
 
 
 # Evaluations report to the running fit's recorder through this slot, so that the compiled
@@ -152,18 +144,18 @@ class _Recorder:
         self.problem, self.progress, self.checkpoint, self.should_stop = problem, progress, checkpoint, should_stop
         self.history = list(history)
         self.best = min(self.history, key=lambda h: h["loss"]) if self.history else None
+        self.best_y = None  # optimiser coordinates of the best evaluation of this run
 
     def __call__(self, y, value):
         if self.should_stop is not None and self.should_stop():
             # the exception unwinds the compiled optimiser; JAX would log it as a failure
             logging.getLogger("jax._src.debugging").disabled = True
             raise FitInterrupted(self.checkpoint)
-        x = np.asarray(self.problem.bounded(jnp.asarray(y)))
-        fabric = self.problem.params.fabric(jnp.asarray(x[:self.problem.params.size]))
+        fabric = self.problem.params.fabric(self.problem.bounded(jnp.asarray(y)))
         record = {"eval": len(self.history) + 1, "loss": value, **fabric_attributes(fabric)}
         self.history.append(record)
         if np.isfinite(value) and value < 1e12 and (self.best is None or value < self.best["loss"]):
-            self.best = record
+            self.best, self.best_y = record, np.asarray(y)
         if self.checkpoint is not None and self.best is not None:
             _write_checkpoint(self.checkpoint, self.problem.params.names, self.history, self.best)
         if self.progress is not None:
@@ -222,10 +214,9 @@ class FitResult:
         converged: whether the optimiser met its tolerance (and every final drape settled).
         message: how the optimisation ended.
         drapes: the fitted drape of each term.
-        targets: each term's measurement as compared (points aligned onto the drape, m, or
-            the sorted shadow radii, m).
-        terms: the measurement terms.
-        nuisance: fitted nuisance parameters (Cusick scan rotation about z, rad).
+        targets: each term's measurement as compared: points, m, or the shadow summary
+            (`terms.shadow_quantiles`), m.
+        terms: the measurement terms (with the fold pattern the fit ended on).
     """
 
     fabric: Fabric
@@ -244,7 +235,6 @@ class FitResult:
     drapes: tuple
     targets: tuple
     terms: tuple
-    nuisance: np.ndarray
 
     def relative_stderr(self) -> dict:
         return {k: np.asarray(self.stderr[k]) / np.abs(np.asarray(self.values[k])) for k in self.free}
@@ -291,8 +281,11 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray):
     rs = np.asarray(_residual_batch(problem, xs))
     J = (rs[:P] - rs[P:]).T / (2 * FD_STEP)  # (M, P)
     sizes = [t.size for t in problem.terms]
+    # residuals are in units of the stated noise: a term is trusted to its stated noise at
+    # best (which, for a Cusick shadow, includes the spread between repeats of the test),
+    # less if it fits worse
     weight = np.concatenate([
-        np.full(m, 1.0 / np.sqrt(max(np.sum(rt**2) / max(m * (1 - P / r.size), 1.0), 1e-300)))
+        np.full(m, 1.0 / np.sqrt(max(np.sum(rt**2) / max(m * (1 - P / r.size), 1.0), 1.0)))
         for m, rt in zip(sizes, np.split(r, np.cumsum(sizes)[:-1]))])
     J = J * weight[:, None]
     s2 = 1.0
@@ -366,16 +359,14 @@ def fit_joint(
     if not measurements:
         raise ValueError("nothing to fit: no measurements given")
     params = Parameters(free, fabric)
-    terms, nuisance = [], []
+    terms = []
     for m in measurements:
         if not (isinstance(m, (tuple, list)) and len(m) in (2, 3)):
             raise ValueError("each measurement must be a (scene, target, kwargs) triple")
         scene, target, kwargs = (*m, {}) if len(m) == 2 else m
-        term, q = make_term(scene, target, kwargs, fabric, noise)
-        terms.append(term)
-        nuisance.append(q)
+        terms.append(make_term(scene, target, kwargs, fabric, noise))
     problem = Problem(params, tuple(terms))
-    x0 = np.concatenate([np.zeros(params.size), *nuisance])
+    x0 = np.zeros(params.size)
     _warn_single_strip(problem)
 
     # a loss change below 0.05 / (number of residuals) moves χ² = 2 M L by less than 0.1
@@ -385,25 +376,48 @@ def fit_joint(
         raise RuntimeError("fit_joint is not re-entrant: another fit is running in this process")
     _ACTIVE["recorder"] = recorder
     best, nfev, message = None, 0, ""
+
+    def optimise(problem, x_start):
+        """BFGS from x_start; a failed line search (status ≥ 3) restarts it from where it
+        stopped with a fresh Hessian estimate, while that still makes progress."""
+        nonlocal nfev
+        y, out = problem.unbounded(x_start), None
+        for _ in range(1 + RESTARTS):
+            try:
+                res = jax.block_until_ready(_bfgs(problem, y, maxiter, gtol))
+            except Exception:
+                if should_stop is not None and should_stop():
+                    raise FitInterrupted(checkpoint) from None
+                raise
+            nfev += int(res.nfev)
+            improved = out is None or float(res.fun) < float(out.fun) - negligible
+            if out is None or float(res.fun) < float(out.fun):
+                out = res
+            # BFGS can end away from its best evaluation (a line search that overshot onto
+            # the flat, saturated edge of the parameter range): go back to the best one
+            y_best, f_best = recorder.best_y, recorder.best["loss"] if recorder.best_y is not None else np.inf
+            if f_best < float(res.fun) - negligible:
+                y, improved = jnp.asarray(y_best), True
+            elif int(res.status) < 3 or not improved:
+                break
+            else:
+                y = res.x
+        return out
+
     try:
         for start in _start_points(x0, params.size, starts):
-            y = problem.unbounded(start)
-            for _ in range(1 + RESTARTS):
-                try:
-                    res = jax.block_until_ready(_bfgs(problem, y, maxiter, gtol))
-                except Exception:
-                    if should_stop is not None and should_stop():
-                        raise FitInterrupted(checkpoint) from None
-                    raise
-                nfev += int(res.nfev)
-                # a failed line search (status ≥ 3) restarts BFGS from where it stopped
-                # with a fresh Hessian estimate, while that still makes progress
-                improved = best is None or float(res.fun) < float(best.fun) - negligible
-                if best is None or float(res.fun) < float(best.fun):
-                    best = res
-                if int(res.status) < 3 or not improved:
-                    break
-                y = res.x
+            res = optimise(problem, start)
+            if best is None or float(res.fun) < float(best.fun):
+                best = res
+        # Cusick folds: re-form them at the fitted fabric and refit, while that fits better
+        for _ in range(FOLD_ROUNDS if any(t.start is not None for t in problem.terms) else 0):
+            x = np.asarray(problem.bounded(best.x))
+            fitted_now = params.fabric(jnp.asarray(x))
+            candidate = Problem(params, tuple(refold(t, fitted_now) for t in problem.terms))
+            res = optimise(candidate, x)
+            if float(res.fun) >= float(best.fun) - negligible:
+                break
+            problem, best = candidate, res
     finally:
         _ACTIVE["recorder"] = None
         logging.getLogger("jax._src.debugging").disabled = False
@@ -429,7 +443,7 @@ def fit_joint(
 
     cov, sd_x, n_jac = _uncertainty(problem, x, r) if settled else (np.full((problem.size,) * 2, np.nan),
                                                                      np.full(problem.size, np.nan), 0)
-    fitted = params.fabric(jnp.asarray(x[:params.size]))
+    fitted = params.fabric(jnp.asarray(x))
     values = params.values(fitted)
     p = params.size
     stderr = {name: np.abs(np.asarray(values[name])) * sd_x[i] for i, name in enumerate(free)}
@@ -446,14 +460,12 @@ def fit_joint(
         sq = np.asarray(r[k:k + t.size]) * t.noise
         rms.append(float(np.sqrt(np.mean(sq**2))))
         k += t.size
-    _, nuis = problem._split(jnp.asarray(x))
     result = FitResult(
         fabric=fitted, free=free, values=values, stderr=stderr, correlation=corr, identifiable=identifiable,
         loss=float(0.5 * np.mean(r**2)) if settled else float("nan"), rms_m=rms, history=recorder.history,
         n_evals=nfev + n_jac + len(history), seconds=time.perf_counter() - t0, converged=bool(converged),
-        message=message, drapes=drapes,
-        targets=tuple(t.aligned_target(q) for t, q in zip(problem.terms, nuis)), terms=problem.terms,
-        nuisance=x[p:],
+        message=message, drapes=drapes, targets=tuple(np.asarray(t.data) for t in problem.terms),
+        terms=problem.terms,
     )
     return result
 
