@@ -1,0 +1,80 @@
+"""Speed and accuracy of calibration, as JSON (one object per line).
+
+    python benchmarks/fit.py             # cantilever fits (single, warp+weft) and the built-in joint example
+    python benchmarks/fit.py --no-joint  # skip the joint fit with the Cusick drape (the slow one)
+
+Each fit starts from a wrong bending rigidity (×2.5 for single strips) on synthetic scans
+(0.5 mm noise) of a known fabric. "first_s" includes compilation; "warm_s" is a second fit
+of the same structure with other data (the compiled optimiser is reused).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import trimesh
+
+import clothjax as cj
+import fitting
+from clothjax import lab
+
+
+def emit(record):
+    print(json.dumps(record), flush=True)
+
+
+def strip_scan(drape, seed, n=400, noise=5e-4):
+    pts, _ = trimesh.sample.sample_surface(drape.to_trimesh(), 6 * n, seed=seed)
+    pts = pts[pts[:, 0] > 0][:n]
+    return pts + np.random.default_rng(seed).normal(0, noise, pts.shape)
+
+
+def timed_fit(make_measurements, **kwargs):
+    times, result = [], None
+    for seed in (0, 1):
+        t0 = time.perf_counter()
+        result = fitting.fit_joint(make_measurements(seed), **kwargs)
+        times.append(time.perf_counter() - t0)
+    return result, times
+
+
+def report(name, result, times, truth: dict):
+    emit({"fit": name, "first_s": times[0], "warm_s": times[-1], "n_evals": result.n_evals,
+          "converged": result.converged,
+          "fitted": {k: np.asarray(v).tolist() for k, v in result.values.items()},
+          "stderr": {k: np.asarray(v).tolist() for k, v in result.stderr.items()},
+          "z_score": {k: ((np.asarray(result.values[k]) - t) / np.asarray(result.stderr[k])).tolist()
+                      for k, t in truth.items()}})
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--no-joint", action="store_true")
+    args = p.parse_args()
+    cotton = cj.named_fabrics()["cotton"]
+    strips = {d: lab.cantilever(cotton, direction=d) for d in ("warp", "weft")}
+
+    result, times = timed_fit(lambda s: [("cantilever", strip_scan(strips["warp"], s), {})],
+                              fabric=cotton.replace(bend=cotton.bend * 2.5), free=("bend",))
+    report("cantilever warp, free bend", result, times, {"bend": np.asarray(cotton.bend)})
+
+    result, times = timed_fit(lambda s: [("cantilever", strip_scan(strips["warp"], s), {"direction": "warp"}),
+                                         ("cantilever", strip_scan(strips["weft"], s + 10), {"direction": "weft"})],
+                              fabric=cotton.replace(bend=3e-5), free=("bend_warp", "bend_weft"))
+    report("cantilever warp + weft, free bend_warp, bend_weft", result, times,
+           {"bend_warp": float(cotton.bend[0]), "bend_weft": float(cotton.bend[1])})
+
+    if not args.no_joint:
+        truth = fitting.example_fabric()
+        t0 = time.perf_counter()
+        result = fitting.fit_joint(fitting.example_measurements(), fabric=truth.replace(bend=3e-5),
+                                   free=("bend_warp", "bend_weft"))
+        report("built-in example: warp + weft strips + Cusick contour", result, [time.perf_counter() - t0],
+               {"bend_warp": float(truth.bend[0]), "bend_weft": float(truth.bend[1])})
+
+
+if __name__ == "__main__":
+    main()
