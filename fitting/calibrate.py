@@ -144,7 +144,7 @@ class _Recorder:
         self.problem, self.progress, self.checkpoint, self.should_stop = problem, progress, checkpoint, should_stop
         self.history = list(history)
         self.best = min(self.history, key=lambda h: h["loss"]) if self.history else None
-        self.best_y = None  # optimiser coordinates of the best evaluation of this run
+        self.run_best = (np.inf, None)  # (loss, optimiser coordinates) of the best evaluation of this run
 
     def __call__(self, y, value):
         if self.should_stop is not None and self.should_stop():
@@ -154,8 +154,11 @@ class _Recorder:
         fabric = self.problem.params.fabric(self.problem.bounded(jnp.asarray(y)))
         record = {"eval": len(self.history) + 1, "loss": value, **fabric_attributes(fabric)}
         self.history.append(record)
-        if np.isfinite(value) and value < 1e12 and (self.best is None or value < self.best["loss"]):
-            self.best, self.best_y = record, np.asarray(y)
+        if np.isfinite(value) and value < 1e12:
+            if self.best is None or value < self.best["loss"]:
+                self.best = record
+            if value < self.run_best[0]:
+                self.run_best = (value, np.asarray(y))
         if self.checkpoint is not None and self.best is not None:
             _write_checkpoint(self.checkpoint, self.problem.params.names, self.history, self.best)
         if self.progress is not None:
@@ -271,6 +274,12 @@ def _start_points(x0: np.ndarray, p: int, starts: int, seed: int = 0) -> list[np
     return out
 
 
+def _predicted_decrease(res) -> float:
+    """The loss decrease a quasi-Newton step would still bring, ½ gᵀ H⁻¹ g."""
+    g = np.asarray(res.jac)
+    return float(0.5 * g @ np.asarray(res.hess_inv) @ g)
+
+
 def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray):
     """Gauss–Newton covariance of x from central differences of the residuals, each term
     weighted by its own residual variance (a measurement that fits worse than its stated
@@ -369,8 +378,8 @@ def fit_joint(
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)
 
-    # a loss change below 0.05 / (number of residuals) moves χ² = 2 M L by less than 0.1
-    negligible = 0.05 / sum(t.size for t in problem.terms)
+    # a loss change below 0.005 / (number of residuals) moves χ² = 2 M L by less than 0.01
+    negligible = 0.005 / sum(t.size for t in problem.terms)
     recorder = _Recorder(problem, progress, checkpoint, should_stop, history)
     if _ACTIVE["recorder"] is not None:
         raise RuntimeError("fit_joint is not re-entrant: another fit is running in this process")
@@ -382,6 +391,7 @@ def fit_joint(
         stopped with a fresh Hessian estimate, while that still makes progress."""
         nonlocal nfev
         y, out = problem.unbounded(x_start), None
+        recorder.run_best = (np.inf, None)  # losses are comparable within one problem only
         for _ in range(1 + RESTARTS):
             try:
                 res = jax.block_until_ready(_bfgs(problem, y, maxiter, gtol))
@@ -395,10 +405,10 @@ def fit_joint(
                 out = res
             # BFGS can end away from its best evaluation (a line search that overshot onto
             # the flat, saturated edge of the parameter range): go back to the best one
-            y_best, f_best = recorder.best_y, recorder.best["loss"] if recorder.best_y is not None else np.inf
+            f_best, y_best = recorder.run_best
             if f_best < float(res.fun) - negligible:
                 y, improved = jnp.asarray(y_best), True
-            elif int(res.status) < 3 or not improved:
+            elif int(res.status) < 3 or not improved or _predicted_decrease(res) <= negligible:
                 break
             else:
                 y = res.x
@@ -431,8 +441,7 @@ def fit_joint(
     # BFGS's line search fails where the loss is flat to round-off (or to the kinks of a
     # shadow outline): converged all the same if a Newton step would gain nothing that
     # matters statistically
-    predicted = 0.5 * float(np.asarray(best.jac) @ np.asarray(best.hess_inv) @ np.asarray(best.jac))
-    converged = settled and (status == 0 or predicted <= negligible)
+    converged = settled and (status == 0 or _predicted_decrease(best) <= negligible)
     if not settled:
         message = "a fitted drape did not settle (equilibrium solve failed at the optimum)"
     elif converged:
