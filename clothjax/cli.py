@@ -284,7 +284,15 @@ def _cmd_demo(args) -> int:
     start = truth.replace(bend=3e-5)
     print("clothjax demo: calibrating a cotton from its built-in measurements (warp and weft cantilever "
           "scans, a Cusick shadow); the first run spends a minute compiling", file=sys.stderr)
-    code = _run_fit(fitting.example_measurements(), start, DEMO_FREE, out / "fit.h5")
+    measurements = fitting.example_measurements()
+    # the strips alone fix the rigidities quickly; the joint fit with the Cusick drape then
+    # starts close to its optimum (each Cusick evaluation costs a 2,142-particle drape)
+    strips = [m for m in measurements if m[0] == "cantilever"]
+    print("clothjax demo: 1/2 warp and weft strips", file=sys.stderr)
+    start = fitting.fit_joint(strips, fabric=start, free=DEMO_FREE, progress=_FitProgress(DEMO_FREE),
+                              uncertainty=False).fabric
+    print("clothjax demo: 2/2 strips and Cusick drape together", file=sys.stderr)
+    code = _run_fit(measurements, start, DEMO_FREE, out / "fit.h5")
     t = truth.bend.tolist()
     print(f"(the example was simulated with bend {t[0]:.3g}/{t[1]:.3g} N·m, shear {float(truth.shear):g} N/m)")
     return code

@@ -108,32 +108,48 @@ class Problem(eqx.Module):
         return jnp.asarray(LIMIT * np.arctanh(np.clip(np.asarray(x), -0.999 * LIMIT, 0.999 * LIMIT) / LIMIT))
 
 
-# Evaluations report to the running fit's recorder through this slot, so that the compiled
-# optimiser (one per problem structure, reused across fits) does not depend on the callback.
-# (A context variable would not do: XLA runs host callbacks on its own threads.)
-_ACTIVE: dict = {"recorder": None}
-
-
-def _on_evaluation(y, value):
-    recorder = _ACTIVE["recorder"]
-    if recorder is not None:
-        recorder(np.asarray(y), float(value))
-
-
 @eqx.filter_jit
-def _bfgs(problem: Problem, y0, maxiter: int, gtol: float):
-    def objective(y, problem):
-        value = problem.loss(problem.bounded(y))
-        jax.debug.callback(_on_evaluation, y, value)
-        return value
+def _loss_and_grad(problem: Problem, y):
+    return jax.value_and_grad(lambda y: problem.loss(problem.bounded(y)))(y)
 
-    return jax.scipy.optimize.minimize(objective, y0, args=(problem,), method="BFGS",
+
+def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callable):
+    """`jax.scipy.optimize.minimize` (BFGS) with the loss and its gradient computed by one
+    compiled function called from the optimiser's loop (a host callback).
+
+    BFGS's line search traces the objective at several call sites; inlining a loss that
+    settles drapes at each of them made the compiled optimiser several times larger than
+    the loss itself. This way the loss compiles once (and is reused by every fit of the
+    same problem structure) and the optimiser's loop is tiny."""
+
+    def host(y):
+        value, grad = _loss_and_grad(problem, jnp.asarray(y))
+        on_evaluation(np.asarray(y), float(value))
+        return np.asarray(value), np.asarray(grad)
+
+    shapes = (jax.ShapeDtypeStruct((), y0.dtype), jax.ShapeDtypeStruct(y0.shape, y0.dtype))
+
+    @jax.custom_vjp
+    def objective(y):
+        return jax.pure_callback(host, shapes, y)[0]
+
+    def objective_fwd(y):
+        value, grad = jax.pure_callback(host, shapes, y)
+        return value, grad
+
+    def objective_bwd(grad, cotangent):
+        return (cotangent * grad,)
+
+    objective.defvjp(objective_fwd, objective_bwd)
+    return jax.scipy.optimize.minimize(objective, jnp.asarray(y0), method="BFGS",
                                        options={"maxiter": maxiter, "gtol": gtol})
 
 
 @eqx.filter_jit
-def _residual_batch(problem: Problem, xs):
-    return jax.vmap(problem.residuals)(xs)
+def _residuals(problem: Problem, x):
+    # one drape at a time: cheaper to compile than a vmapped batch, and no slower here
+    # (the banded factorisations run one after the other either way)
+    return problem.residuals(x)
 
 
 # ------------------------------------------------------------------------------ bookkeeping
@@ -148,8 +164,8 @@ class _Recorder:
 
     def __call__(self, y, value):
         if self.should_stop is not None and self.should_stop():
-            # the exception unwinds the compiled optimiser; JAX would log it as a failure
-            logging.getLogger("jax._src.debugging").disabled = True
+            # unwinds the optimiser's loop; JAX would log it as a failed callback
+            logging.getLogger("jax._src.callback").disabled = True
             raise FitInterrupted(self.checkpoint)
         fabric = self.problem.params.fabric(self.problem.bounded(jnp.asarray(y)))
         record = {"eval": len(self.history) + 1, "loss": value, **fabric_attributes(fabric)}
@@ -287,7 +303,7 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray):
     P = problem.size
     steps = np.eye(P) * FD_STEP
     xs = jnp.asarray(np.concatenate([x + steps, x - steps]))
-    rs = np.asarray(_residual_batch(problem, xs))
+    rs = np.stack([np.asarray(_residuals(problem, xi)) for xi in xs])
     J = (rs[:P] - rs[P:]).T / (2 * FD_STEP)  # (M, P)
     sizes = [t.size for t in problem.terms]
     # residuals are in units of the stated noise: a term is trusted to its stated noise at
@@ -327,6 +343,7 @@ def fit_joint(
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
     should_stop: Callable[[], bool] | None = None,
+    uncertainty: bool = True,
 ) -> FitResult:
     """Fit one fabric to several measurements at once.
 
@@ -349,6 +366,8 @@ def fit_joint(
             (atomically rewritten after each evaluation); `resume=True` continues from it.
         should_stop: polled at each evaluation; when it returns True the fit stops with
             `FitInterrupted` (the checkpoint stays complete).
+        uncertainty: compute standard errors (2P more drapes); without, stderr is NaN
+            (e.g. for a preliminary fit whose result only starts another).
     """
     t0 = time.perf_counter()
     free = check_free(free)
@@ -381,9 +400,6 @@ def fit_joint(
     # a loss change below 0.005 / (number of residuals) moves χ² = 2 M L by less than 0.01
     negligible = 0.005 / sum(t.size for t in problem.terms)
     recorder = _Recorder(problem, progress, checkpoint, should_stop, history)
-    if _ACTIVE["recorder"] is not None:
-        raise RuntimeError("fit_joint is not re-entrant: another fit is running in this process")
-    _ACTIVE["recorder"] = recorder
     best, nfev, message = None, 0, ""
 
     def optimise(problem, x_start):
@@ -394,8 +410,9 @@ def fit_joint(
         recorder.run_best = (np.inf, None)  # losses are comparable within one problem only
         for _ in range(1 + RESTARTS):
             try:
-                res = jax.block_until_ready(_bfgs(problem, y, maxiter, gtol))
+                res = jax.block_until_ready(_bfgs(problem, y, maxiter, gtol, recorder))
             except Exception:
+                logging.getLogger("jax._src.callback").disabled = False
                 if should_stop is not None and should_stop():
                     raise FitInterrupted(checkpoint) from None
                 raise
@@ -414,23 +431,22 @@ def fit_joint(
                 y = res.x
         return out
 
-    try:
-        for start in _start_points(x0, params.size, starts):
-            res = optimise(problem, start)
-            if best is None or float(res.fun) < float(best.fun):
-                best = res
-        # Cusick folds: re-form them at the fitted fabric and refit, while that fits better
-        for _ in range(FOLD_ROUNDS if any(t.start is not None for t in problem.terms) else 0):
-            x = np.asarray(problem.bounded(best.x))
-            fitted_now = params.fabric(jnp.asarray(x))
-            candidate = Problem(params, tuple(refold(t, fitted_now) for t in problem.terms))
-            res = optimise(candidate, x)
-            if float(res.fun) >= float(best.fun) - negligible:
-                break
-            problem, best = candidate, res
-    finally:
-        _ACTIVE["recorder"] = None
-        logging.getLogger("jax._src.debugging").disabled = False
+    for start in _start_points(x0, params.size, starts):
+        res = optimise(problem, start)
+        if best is None or float(res.fun) < float(best.fun):
+            best = res
+    # Cusick folds: re-form them at the fitted fabric and refit, while that fits better
+    for _ in range(FOLD_ROUNDS if any(t.start is not None for t in problem.terms) else 0):
+        x = np.asarray(problem.bounded(best.x))
+        fitted_now = params.fabric(jnp.asarray(x))
+        refolded = [refold(t, fitted_now) for t in problem.terms]
+        if not any(changed for _, changed in refolded):
+            break  # the same number of folds forms at the fitted fabric: nothing to refit
+        candidate = Problem(params, tuple(t for t, _ in refolded))
+        res = optimise(candidate, x)
+        if float(res.fun) >= float(best.fun) - negligible:
+            break
+        problem, best = candidate, res
 
     x = np.asarray(problem.bounded(best.x))
     drapes = problem.drapes(jnp.asarray(x))
@@ -450,8 +466,8 @@ def fit_joint(
         why = {1: "reached maxiter", 2: "NaN or inf in the loss"}.get(status, "line search failed")
         message = f"did not converge: {why} after {int(best.nit)} iterations (|grad| {grad_inf:.1e})"
 
-    cov, sd_x, n_jac = _uncertainty(problem, x, r) if settled else (np.full((problem.size,) * 2, np.nan),
-                                                                     np.full(problem.size, np.nan), 0)
+    cov, sd_x, n_jac = _uncertainty(problem, x, r) if settled and uncertainty else (
+        np.full((problem.size,) * 2, np.nan), np.full(problem.size, np.nan), 0)
     fitted = params.fabric(jnp.asarray(x))
     values = params.values(fitted)
     p = params.size
@@ -460,7 +476,7 @@ def fit_joint(
         corr = cov[:p, :p] / np.outer(sd_x[:p], sd_x[:p])
     identifiable = {name: bool(np.isfinite(sd_x[i]) and sd_x[i] < UNIDENTIFIABLE) for i, name in enumerate(free)}
     for name, ok in identifiable.items():
-        if settled and not ok:
+        if settled and uncertainty and not ok:
             warnings.warn(f"{name} is not identifiable from these data (relative uncertainty "
                           f"{sd_x[free.index(name)]:.0%}): fix it, or add a measurement that depends on it",
                           IdentifiabilityWarning, stacklevel=2)

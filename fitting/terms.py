@@ -177,15 +177,18 @@ def scan_shadow(points: np.ndarray) -> np.ndarray:
     return np.interp(np.linspace(0, 1, N_ANGLES), np.linspace(0, 1, r.size), r)
 
 
-def refold(term: Term, fabric: Fabric) -> Term:
+def refold(term: Term, fabric: Fabric) -> tuple[Term, bool]:
     """The term with its Cusick folds formed afresh (seeded, as `lab.cusick` does) at
-    `fabric`; a term without folds is returned unchanged.
+    `fabric`, and whether the number of folds changed; a term without folds is returned
+    unchanged.
 
     Continuation keeps the fold pattern of the start fabric; if the fitted fabric forms
     another pattern (say 8 folds, not 7), only refolding lets the fit find it."""
     if term.start is None:
-        return term
-    return eqx.tree_at(lambda t: t.start, term, run_scene(term.scene, fabric, term.kwargs).positions)
+        return term, False
+    fresh = run_scene(term.scene, fabric, term.kwargs)
+    before = lab.node_count(eqx.tree_at(lambda d: d.positions, fresh, term.start))
+    return eqx.tree_at(lambda t: t.start, term, fresh.positions), lab.node_count(fresh) != before
 
 
 __all__ = ["MIN_COVERAGE", "N_ANGLES", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "run_scene",

@@ -10,6 +10,20 @@ def cotton():
     return cj.named_fabrics()["cotton"]
 
 
+def heavy_elastica_centreline(gamma: float, n: int = 151) -> tuple[np.ndarray, np.ndarray]:
+    """(x/L, drop/L) at n points along the heavy elastica, by scipy's solve_bvp."""
+    s = np.linspace(0.0, 1.0, 401)
+    theta0 = np.minimum(gamma * (1 - (1 - s) ** 3) / 6, 1.5)
+    sol = solve_bvp(lambda s, y: np.vstack([y[1], -gamma * (1 - s) * np.cos(y[0])]),
+                    lambda a, b: np.array([a[0], b[1]]), s, np.vstack([theta0, np.gradient(theta0, s)]),
+                    tol=1e-10, max_nodes=200000)
+    assert sol.status == 0, sol.message
+    fine = np.linspace(0.0, 1.0, n)
+    theta = sol.sol(fine)[0]
+    return (cumulative_trapezoid(np.cos(theta), fine, initial=0.0),
+            cumulative_trapezoid(np.sin(theta), fine, initial=0.0))
+
+
 def heavy_elastica_chord_angle(gamma: float) -> float:
     """Chord angle (degrees below the horizontal) of the heavy elastica, by scipy's solve_bvp.
 

@@ -45,6 +45,20 @@ def test_cantilever_bend_recovered_within_uncertainty(cotton, strips):
     assert result.n_evals == len(result.history) + 2 and result.seconds > 0
 
 
+@pytest.mark.parametrize("factor", [10.0, 0.1])
+def test_bend_from_the_exact_heavy_elastica(factor):
+    # noise-free points of the exact inextensible strip (solve_bvp), 10x too stiff or too soft
+    from conftest import heavy_elastica_centreline
+
+    gamma, length, density = 8.0, 0.15, 0.2
+    bend = density * cj.GRAVITY * length**3 / gamma
+    x, drop = heavy_elastica_centreline(gamma)
+    pts = np.array([(length * a, y, -length * b) for a, b in zip(x, drop) for y in np.linspace(0, 0.025, 11)])
+    result = fitting.fit("cantilever", pts, fabric=cj.Fabric(density, 5000, 50, factor * bend), free=("bend",))
+    assert result.converged
+    assert result.values["bend"][0] == pytest.approx(bend, rel=0.01)
+
+
 def test_partial_scan_and_outliers(cotton, strips):
     # one half of the strip seen, 5 % stray points: the one-sided, robust loss copes
     pts = scan(strips["warp"], seed=3, keep=lambda p: p[:, 1] < 0.0125, outliers=15)
