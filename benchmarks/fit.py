@@ -1,6 +1,6 @@
 """Speed and accuracy of calibration, as JSON (one object per line).
 
-    python benchmarks/fit.py             # cantilever fits (single, warp+weft) and the built-in joint example
+    python benchmarks/fit.py             # strips, the exact elastica, a rotated Cusick shadow, the joint example
     python benchmarks/fit.py --no-joint  # skip the joint fit with the Cusick drape (the slow one)
 
 Each fit starts from a wrong bending rigidity (×2.5 for single strips) on synthetic scans
@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
+import jax
 import numpy as np
 import trimesh
 
@@ -66,6 +69,37 @@ def main():
                               fabric=cotton.replace(bend=3e-5), free=("bend_warp", "bend_weft"))
     report("cantilever warp + weft, free bend_warp, bend_weft", result, times,
            {"bend_warp": float(cotton.bend[0]), "bend_weft": float(cotton.bend[1])})
+
+    # the exact heavy elastica (scipy solve_bvp) as noise-free points across the strip
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from conftest import heavy_elastica_centreline
+
+    for gamma in (2.0, 8.0, 20.0):
+        bend = 0.2 * cj.GRAVITY * 0.15**3 / gamma
+        x, drop = heavy_elastica_centreline(gamma)
+        pts = np.array([(0.15 * a, y, -0.15 * b) for a, b in zip(x, drop) for y in np.linspace(0, 0.025, 11)])
+        for factor in (10.0, 0.1):
+            t0 = time.perf_counter()
+            r = fitting.fit("cantilever", pts, fabric=cj.Fabric(0.2, 5000, 50, factor * bend), free=("bend",))
+            emit({"fit": "heavy elastica (solve_bvp)", "gamma": gamma, "start": factor,
+                  "seconds_incl_compile": time.perf_counter() - t0, "converged": r.converged,
+                  "bend_relative_error": float(r.values["bend"][0] / bend - 1), "n_evals": r.n_evals})
+        jax.clear_caches()  # each strip geometry compiles anew; free the old executables
+
+    # a Cusick shadow with 1 mm noise, turned by a random angle
+    rng = np.random.default_rng(5)
+    theta, radius = lab.shadow_profile(lab.cusick(cotton), 360)
+    contour = fitting.ShadowContour(np.asarray(theta) + rng.uniform(0, 2 * np.pi),
+                                    np.asarray(radius) + rng.normal(0, 1e-3, 360))
+    for factor in (2.0, 0.5):
+        t0 = time.perf_counter()
+        r = fitting.fit("cusick", contour, fabric=cotton.replace(bend=cotton.bend * factor), free=("bend",),
+                        noise=1e-3)
+        err = float(r.values["bend"][0] / cotton.bend[0] - 1)
+        emit({"fit": "Cusick shadow, 1 mm noise, random rotation", "start": factor,
+              "seconds_incl_compile": time.perf_counter() - t0, "converged": r.converged,
+              "bend_relative_error": err, "relative_stderr": float(r.stderr["bend"][0] / r.values["bend"][0]),
+              "n_evals": r.n_evals})
 
     if not args.no_joint:
         truth = fitting.example_fabric()
