@@ -357,7 +357,7 @@ def fit_joint(
         free: names from `fitting.FREE` (or a comma-separated string).
         noise: measurement noise σ, m (default 0.5 mm, a good 3D scan). It sets the scale
             of the robust loss (points farther than 3σ count less); the reported
-            uncertainties use the actual residual variance.
+            uncertainties use each term's residual variance, but never less than this.
         starts: optimisations from this many start points (the given one and random
             ×/÷ e perturbations); the best is kept.
         maxiter, gtol: BFGS iterations and gradient tolerance (on the loss in log-factors).
