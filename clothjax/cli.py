@@ -42,6 +42,26 @@ def _number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
+def _add_fabric_arguments(p: argparse.ArgumentParser) -> None:
+    """The fabric: a named one, with any SI parameter overridden (start values for `fit`)."""
+    p.add_argument("--fabric", default=DEFAULT_FABRIC,
+                   help=f"named fabric to start from (default {DEFAULT_FABRIC}; see `clothjax fabrics`)")
+    p.add_argument("--density", type=_number, help="areal density, kg/m²")
+    p.add_argument("--stretch", type=_floats, help="tensile stiffness, N/m (or warp,weft)")
+    p.add_argument("--shear", type=_number, help="shear stiffness, N/m")
+    p.add_argument("--bend", type=_floats, help="bending rigidity, N·m (or warp,weft)")
+
+
+def _add_geometry_arguments(p: argparse.ArgumentParser) -> None:
+    """The lab scenes' dimensions."""
+    p.add_argument("--direction", choices=["warp", "weft", "bias"], default="warp",
+                   help="cantilever: grain along the strip")
+    p.add_argument("--length", type=_number, default=0.15, help="cantilever overhang, m")
+    p.add_argument("--width", type=_number, default=0.025, help="cantilever strip width, m")
+    p.add_argument("--specimen-diameter", type=_number, default=0.30, help="Cusick specimen, m")
+    p.add_argument("--support-diameter", type=_number, default=0.18, help="Cusick support disc, m")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="clothjax", description="Differentiable cloth drape tests (SI units).")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -49,20 +69,10 @@ def _parser() -> argparse.ArgumentParser:
     drape = sub.add_parser("drape", help="drape a fabric in a lab test and write the result")
     drape.add_argument("scene", choices=["cantilever", "cusick"])
     drape.add_argument("--out", required=True, help="output file: .h5, .obj, .ply, .stl or .png")
-    drape.add_argument("--fabric", default=DEFAULT_FABRIC,
-                       help=f"named fabric to start from (default {DEFAULT_FABRIC}; see `clothjax fabrics`)")
-    drape.add_argument("--density", type=_number, help="areal density, kg/m²")
-    drape.add_argument("--stretch", type=_floats, help="tensile stiffness, N/m (or warp,weft)")
-    drape.add_argument("--shear", type=_number, help="shear stiffness, N/m")
-    drape.add_argument("--bend", type=_floats, help="bending rigidity, N·m (or warp,weft)")
+    _add_fabric_arguments(drape)
     drape.add_argument("--damping", type=_number, help="damping rate, 1/s (dynamics only)")
     drape.add_argument("--resolution", type=_number, help="particle spacing, m")
-    drape.add_argument("--direction", choices=["warp", "weft", "bias"], default="warp",
-                       help="cantilever: grain along the strip")
-    drape.add_argument("--length", type=_number, default=0.15, help="cantilever overhang, m")
-    drape.add_argument("--width", type=_number, default=0.025, help="cantilever strip width, m")
-    drape.add_argument("--specimen-diameter", type=_number, default=0.30, help="Cusick specimen, m")
-    drape.add_argument("--support-diameter", type=_number, default=0.18, help="Cusick support disc, m")
+    _add_geometry_arguments(drape)
     drape.add_argument("--seed", type=int, default=0, help="Cusick: symmetry-breaking seed")
 
     fit = sub.add_parser("fit", help="calibrate a fabric to a measured drape (writes .h5 + .png report)")
@@ -73,17 +83,8 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", required=True, help="fit result, .h5 (the report goes next to it as .png)")
     fit.add_argument("--free", default="bend", help="parameters to fit, comma-separated (default bend): "
                      "density, stretch, stretch_warp, stretch_weft, shear, bend, bend_warp, bend_weft")
-    fit.add_argument("--fabric", default=DEFAULT_FABRIC, help="named fabric for the start values")
-    fit.add_argument("--density", type=_number, help="areal density, kg/m² (start value, or known)")
-    fit.add_argument("--stretch", type=_floats, help="tensile stiffness, N/m (or warp,weft)")
-    fit.add_argument("--shear", type=_number, help="shear stiffness, N/m")
-    fit.add_argument("--bend", type=_floats, help="bending rigidity, N·m (or warp,weft)")
-    fit.add_argument("--direction", choices=["warp", "weft", "bias"], default="warp",
-                     help="cantilever: grain along the strip")
-    fit.add_argument("--length", type=_number, default=0.15, help="cantilever overhang, m")
-    fit.add_argument("--width", type=_number, default=0.025, help="cantilever strip width, m")
-    fit.add_argument("--specimen-diameter", type=_number, default=0.30, help="Cusick specimen, m")
-    fit.add_argument("--support-diameter", type=_number, default=0.18, help="Cusick support disc, m")
+    _add_fabric_arguments(fit)
+    _add_geometry_arguments(fit)
     fit.add_argument("--pixel-size", type=_number, help="shadow image: m per pixel")
     fit.add_argument("--noise", type=_number, default=5e-4, help="measurement noise, m (default 0.5 mm)")
     fit.add_argument("--starts", type=int, default=1, help="multi-start: number of start points")
