@@ -23,9 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -34,6 +32,7 @@ import numpy as np
 import clothjax as cj
 from clothjax import lab
 from fitting import fit
+from provenance import source_fingerprint, write_text  # experiments/provenance.py
 
 GAMMAS = (2.0, 8.0, 20.0)
 LENGTH = 0.15  # m
@@ -186,39 +185,6 @@ def summarise(records: list[dict], total_seconds: float) -> list[str]:
     return lines
 
 
-def write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def source_fingerprint() -> dict:
-    """What produced the numbers: git HEAD, a hash of the (possibly uncommitted) clothjax
-    and fitting sources, and the time."""
-    import datetime
-    import hashlib
-    import subprocess
-
-    import fitting
-
-    digest = hashlib.sha256()
-    for package in (cj, fitting):
-        for path in sorted(Path(package.__file__).parent.glob("*.py")):
-            digest.update(path.name.encode() + path.read_bytes())
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(cj.__file__).parent,
-                              capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        head = "unknown"
-    return {"git_head": head, "sources_sha256": digest.hexdigest()[:16],
-            "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "out", help="output folder")
@@ -242,9 +208,9 @@ def main(argv=None) -> int:
     meta = {"length_m": LENGTH, "width_m": WIDTH, "density": DENSITY, "stretch": STRETCH, "shear": SHEAR,
             "elastica_segments": ELASTICA_SEGMENTS, "along_step_m": ALONG_STEP, "across": ACROSS,
             "start_factor": START_FACTOR, **source}
-    write_atomic(args.out / "elastica_fit.md", markdown(records, summary))
-    write_atomic(args.out / "elastica_fit.json",
-                 json.dumps({"meta": meta, "summary": summary, "records": records}, indent=1))
+    write_text(args.out / "elastica_fit.md", markdown(records, summary))
+    write_text(args.out / "elastica_fit.json",
+               json.dumps({"meta": meta, "summary": summary, "records": records}, indent=1))
     print("\n".join(summary))
     print("wrote", args.out / "elastica_fit.md", args.out / "elastica_fit.json")
     return 0 if all(r["converged"] for r in records) else 1

@@ -32,9 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -44,7 +42,9 @@ import trimesh
 
 import clothjax as cj
 from clothjax import lab
+from clothjax.drape import atomic_path
 from fitting import fit_joint
+from provenance import source_fingerprint, write_text  # experiments/provenance.py
 
 GRAINS = ("warp", "weft")
 N_DEFAULT = 8  # fabrics; 12 take ~13 min on 2 shared cores (one ~45-60 s compilation each)
@@ -245,18 +245,6 @@ def markdown(records: list[dict], summary: list[str]) -> str:
 
 
 # ------------------------------------------------------------------------------ output
-def write_atomic(path: Path, write) -> None:
-    """Call write(tmp_path) on a temporary file next to `path`, then rename it onto `path`."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def plot(records: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -286,43 +274,22 @@ def plot(records: list[dict], path: Path) -> None:
         a.legend()
         a.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
     plt.close(fig)
 
 
 def write_outputs(records: list[dict], summary: list[str], out: Path, stem: str, meta: dict) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / f"{stem}.md", out / f"{stem}.json", out / f"{stem}.png"]
-    write_atomic(paths[0], lambda tmp: Path(tmp).write_text(markdown(records, summary)))
+    write_text(paths[0], markdown(records, summary))
     payload = {"meta": meta, "summary": summary, "records": records}
-    write_atomic(paths[1], lambda tmp: Path(tmp).write_text(json.dumps(payload, indent=1, allow_nan=True)))
+    write_text(paths[1], json.dumps(payload, indent=1, allow_nan=True))
     plot(records, paths[2])
     return paths
 
 
 # ------------------------------------------------------------------------------ CLI
-def source_fingerprint() -> dict:
-    """What produced the numbers: git HEAD, a hash of the (possibly uncommitted) clothjax
-    and fitting sources, and the time."""
-    import datetime
-    import hashlib
-    import subprocess
-
-    import fitting
-
-    digest = hashlib.sha256()
-    for package in (cj, fitting):
-        for path in sorted(Path(package.__file__).parent.glob("*.py")):
-            digest.update(path.name.encode() + path.read_bytes())
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(cj.__file__).parent,
-                              capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        head = "unknown"
-    return {"git_head": head, "sources_sha256": digest.hexdigest()[:16],
-            "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=N_DEFAULT, help=f"number of fabrics (default {N_DEFAULT})")
