@@ -18,21 +18,15 @@ from pathlib import Path
 
 import jax
 import numpy as np
-import trimesh
 
 import clothjax as cj
 import fitting
 from clothjax import lab
+from fitting.examples import strip_scan
 
 
 def emit(record):
     print(json.dumps(record), flush=True)
-
-
-def strip_scan(drape, seed, n=400, noise=5e-4):
-    pts, _ = trimesh.sample.sample_surface(drape.to_trimesh(), 6 * n, seed=seed)
-    pts = pts[pts[:, 0] > 0][:n]
-    return pts + np.random.default_rng(seed).normal(0, noise, pts.shape)
 
 
 def timed_fit(make_measurements, **kwargs):
@@ -60,12 +54,15 @@ def main():
     cotton = cj.named_fabrics()["cotton"]
     strips = {d: lab.cantilever(cotton, direction=d) for d in ("warp", "weft")}
 
-    result, times = timed_fit(lambda s: [("cantilever", strip_scan(strips["warp"], s), {})],
+    def scan(direction, seed):
+        return strip_scan(strips[direction], np.random.default_rng(seed), outliers=0)
+
+    result, times = timed_fit(lambda s: [("cantilever", scan("warp", s), {})],
                               fabric=cotton.replace(bend=cotton.bend * 2.5), free=("bend",))
     report("cantilever warp, free bend", result, times, {"bend": np.asarray(cotton.bend)})
 
-    result, times = timed_fit(lambda s: [("cantilever", strip_scan(strips["warp"], s), {"direction": "warp"}),
-                                         ("cantilever", strip_scan(strips["weft"], s + 10), {"direction": "weft"})],
+    result, times = timed_fit(lambda s: [("cantilever", scan("warp", s), {"direction": "warp"}),
+                                         ("cantilever", scan("weft", s + 10), {"direction": "weft"})],
                               fabric=cotton.replace(bend=3e-5), free=("bend_warp", "bend_weft"))
     report("cantilever warp + weft, free bend_warp, bend_weft", result, times,
            {"bend_warp": float(cotton.bend[0]), "bend_weft": float(cotton.bend[1])})

@@ -35,14 +35,17 @@ def example_fabric() -> cj.Fabric:
     return cj.named_fabrics()[EXAMPLE_FABRIC]
 
 
-def _strip_scan(drape, rng, n=400, noise=5e-4, outliers=0.01) -> np.ndarray:
+def strip_scan(drape, rng: np.random.Generator, n: int = 400, noise: float = 5e-4,
+               outliers: float = 0.01) -> np.ndarray:
+    """A synthetic 3D scan of a cantilever strip's overhang: (n, 3) surface points, m, with
+    Gaussian noise (σ = `noise` m per coordinate) and a fraction `outliers` of stray points."""
     import trimesh
 
     mesh = drape.to_trimesh()
     points, _ = trimesh.sample.sample_surface(mesh, 3 * n, seed=int(rng.integers(1 << 31)))
     points = points[points[:, 0] > 0][:n]  # the scanner sees the overhang, not the clamp
     points = points + rng.normal(0.0, noise, points.shape)
-    k = max(1, int(outliers * n))
+    k = int(outliers * n)
     lo, hi = points.min(0), points.max(0)
     points[rng.choice(len(points), k, replace=False)] = rng.uniform(lo, hi, (k, 3))
     return points
@@ -56,7 +59,7 @@ def make_example(path: str | Path = DATA, seed: int = 0) -> Path:
 
     rng = np.random.default_rng(seed)
     fabric = example_fabric()
-    scans = {d: _strip_scan(lab.cantilever(fabric, direction=d), rng) for d in ("warp", "weft")}
+    scans = {d: strip_scan(lab.cantilever(fabric, direction=d), rng) for d in ("warp", "weft")}
     drape = lab.cusick(fabric, seed=CUSICK_SEED)
     _, radius = lab.shadow_profile(drape, 360)
     radius = np.asarray(radius) + rng.normal(0.0, 1e-3, 360)
