@@ -15,7 +15,9 @@ residual variance of term t in units of its stated noise, but at least 1 (a meas
 trusted to its stated noise at best, less if it fits worse); standard errors in SI follow by the delta method
 (σ_θ = θ σ_x). Residuals are treated as independent: a Cusick contour is therefore reduced
 to a few block means (`terms.QUANTILES`), and its noise includes the spread between
-repeats of the test.
+repeats of the test. A Cusick drape is one of many fold patterns the fabric can form: the
+covariance adds the scatter of the refits that fresh fold patterns at the optimum would
+give (`FOLD_REPEATS` per Cusick term, linearised; see `_fold_covariance`).
 A parameter whose relative uncertainty exceeds `UNIDENTIFIABLE` is reported (and warned
 about) as not identifiable from the data.
 """
@@ -35,12 +37,13 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.optimize  # noqa: F401  (not loaded by `import jax`)
 import numpy as np
+from jaxtyping import Array, Float
 
 from clothjax import Drape, Fabric
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
 from .parameters import LIMIT, Parameters, check_free
-from .terms import Term, make_term, refold
+from .terms import Term, make_term, refold, run_scene
 
 UNIDENTIFIABLE = 0.5
 """Relative standard error above which a parameter is reported as not identifiable."""
@@ -48,11 +51,21 @@ UNIDENTIFIABLE = 0.5
 RESTARTS = 3
 """BFGS restarts after a failed line search."""
 
+RESTART_RADIUS = float(np.log(2.0))
+"""A restart searches within ×/÷ 2 of where it begins. Restarts happen where the line search
+failed, i.e. where the loss is rough (a Cusick drape's folds snap between patterns when
+continued far from where they formed): an unbounded first step from a fresh Hessian
+estimate lands anywhere in the ×/÷ 1000 range, on another fold pattern."""
+
 FOLD_ROUNDS = 2
 """Times a fit with Cusick terms re-forms the folds at the fitted fabric and refits."""
 
 FD_STEP = 1e-3
 """Central-difference step in log-parameters for the uncertainty Jacobian."""
+
+FOLD_REPEATS = 4
+"""Fresh fold patterns of each Cusick term simulated at the optimum to measure how much the
+fitted parameters depend on where the folds happened to fall (see `_fold_covariance`)."""
 
 _FABRIC_KEYS = tuple(fabric_attributes(Fabric(1.0, 1.0, 1.0, 1.0)))
 
@@ -73,10 +86,25 @@ class FitInterrupted(Exception):
 # ------------------------------------------------------------------------------ the problem
 class Problem(eqx.Module):
     """The free parameters and the measurement terms: residuals and loss as functions of
-    the log-factors x (p,)."""
+    the log-factors x (p,).
+
+    The optimiser sees y with x = center + radius·tanh(y / radius): the first search may
+    roam ×/÷ 1000 from the start (radius `LIMIT`), restarts stay within `RESTART_RADIUS`
+    of where they begin (`around`)."""
 
     params: Parameters
     terms: tuple[Term, ...]
+    center: Float[Array, " p"]
+    radius: Float[Array, ""]
+
+    def __init__(self, params: Parameters, terms: tuple[Term, ...], center=None, radius=LIMIT):
+        self.params, self.terms = params, tuple(terms)
+        self.center = jnp.zeros(params.size) if center is None else jnp.asarray(center, dtype=float)
+        self.radius = jnp.asarray(radius, dtype=float)
+
+    def around(self, x, radius: float) -> "Problem":
+        """The same problem searched within `radius` (log-factor) of x."""
+        return Problem(self.params, self.terms, x, radius)
 
     @property
     def size(self) -> int:
@@ -91,40 +119,65 @@ class Problem(eqx.Module):
         drapes = self.drapes(x) if drapes is None else drapes
         return jnp.concatenate([t.residuals(d) for t, d in zip(self.terms, drapes)])
 
-    def loss(self, x):
-        r = self.residuals(x)
+    def loss(self, x, drapes=None):
+        r = self.residuals(x, drapes)
         ok = jnp.all(jnp.isfinite(r))
         # a drape that did not settle is a failed step for the line search, not a NaN
         value = 0.5 * jnp.mean(jnp.where(jnp.isfinite(r), r, 0.0) ** 2)
         return jnp.where(ok, value, 1e12)
 
-    @staticmethod
-    def bounded(y):
-        """x from the optimiser's y: log-factors saturate at ±LIMIT (×/÷ 1000 from the start)."""
-        return LIMIT * jnp.tanh(y / LIMIT)
+    def bounded(self, y):
+        """x from the optimiser's y."""
+        return self.center + self.radius * jnp.tanh(y / self.radius)
 
-    @staticmethod
-    def unbounded(x):
-        return jnp.asarray(LIMIT * np.arctanh(np.clip(np.asarray(x), -0.999 * LIMIT, 0.999 * LIMIT) / LIMIT))
+    def unbounded(self, x):
+        c, r = np.asarray(self.center), float(self.radius)
+        return jnp.asarray(r * np.arctanh(np.clip((np.asarray(x) - c) / r, -0.999, 0.999)))
 
 
 @eqx.filter_jit
 def _loss_and_grad(problem: Problem, y):
-    return jax.value_and_grad(lambda y: problem.loss(problem.bounded(y)))(y)
+    """Loss, its gradient in y, and the settled shape of every drape (N, 3)."""
+
+    def loss(y):
+        drapes = problem.drapes(problem.bounded(y))
+        return problem.loss(problem.bounded(y), drapes), tuple(d.positions for d in drapes)
+
+    (value, shapes), grad = jax.value_and_grad(loss, has_aux=True)(y)
+    return value, grad, shapes
+
+
+def _follow(problem: Problem, shapes) -> Problem:
+    """The problem with its Cusick drapes continuing from `shapes` (the same folds, settled
+    at a nearby fabric)."""
+    terms = tuple(t if t.start is None else eqx.tree_at(lambda t: t.start, t, s) for t, s in zip(problem.terms, shapes))
+    return eqx.tree_at(lambda p: p.terms, problem, terms)
 
 
 def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callable):
     """`jax.scipy.optimize.minimize` (BFGS) with the loss and its gradient computed by one
-    compiled function called from the optimiser's loop (a host callback).
+    compiled function called from the optimiser's loop (a host callback). Returns the
+    result and the problem as it ended (see below).
 
     BFGS's line search traces the objective at several call sites; inlining a loss that
     settles drapes at each of them made the compiled optimiser several times larger than
     the loss itself. This way the loss compiles once (and is reused by every fit of the
-    same problem structure) and the optimiser's loop is tiny."""
+    same problem structure) and the optimiser's loop is tiny.
+
+    Cusick drapes continue from the settled shape of the best evaluation so far. Continued
+    from a shape far from equilibrium (the folds formed at the start fabric), the Newton
+    path crosses fold bifurcations, and which pattern it settles into becomes chaotic in
+    the parameters (losses differing ×6 between fabrics 1e-9 apart were seen): the line
+    search then fails again and again. From a nearby equilibrium the drape, and the
+    loss, change smoothly, and the solves take fewer steps."""
+    current = [problem, np.inf]
 
     def host(y):
-        value, grad = _loss_and_grad(problem, jnp.asarray(y))
-        on_evaluation(np.asarray(y), float(value))
+        value, grad, shapes = _loss_and_grad(current[0], jnp.asarray(y))
+        value = float(value)
+        on_evaluation(np.asarray(y), value)
+        if value < min(current[1], 1e12):
+            current[:] = [_follow(current[0], shapes), value]
         return np.asarray(value), np.asarray(grad)
 
     shapes = (jax.ShapeDtypeStruct((), y0.dtype), jax.ShapeDtypeStruct(y0.shape, y0.dtype))
@@ -141,8 +194,8 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
         return (cotangent * grad,)
 
     objective.defvjp(objective_fwd, objective_bwd)
-    return jax.scipy.optimize.minimize(objective, jnp.asarray(y0), method="BFGS",
-                                       options={"maxiter": maxiter, "gtol": gtol})
+    res = jax.scipy.optimize.minimize(objective, jnp.asarray(y0), method="BFGS", options={"maxiter": maxiter, "gtol": gtol})
+    return jax.block_until_ready(res), current[0]
 
 
 @eqx.filter_jit
@@ -160,21 +213,22 @@ class _Recorder:
         self.problem, self.progress, self.checkpoint, self.should_stop = problem, progress, checkpoint, should_stop
         self.history = list(history)
         self.best = min(self.history, key=lambda h: h["loss"]) if self.history else None
-        self.run_best = (np.inf, None)  # (loss, optimiser coordinates) of the best evaluation of this run
+        self.run_best = (np.inf, None)  # (loss, log-factors x) of the best evaluation of this run
 
     def __call__(self, y, value):
         if self.should_stop is not None and self.should_stop():
             # unwinds the optimiser's loop; JAX would log it as a failed callback
             logging.getLogger("jax._src.callback").disabled = True
             raise FitInterrupted(self.checkpoint)
-        fabric = self.problem.params.fabric(self.problem.bounded(jnp.asarray(y)))
+        x = np.asarray(self.problem.bounded(jnp.asarray(y)))
+        fabric = self.problem.params.fabric(jnp.asarray(x))
         record = {"eval": len(self.history) + 1, "loss": value, **fabric_attributes(fabric)}
         self.history.append(record)
         if np.isfinite(value) and value < 1e12:
             if self.best is None or value < self.best["loss"]:
                 self.best = record
             if value < self.run_best[0]:
-                self.run_best = (value, np.asarray(y))
+                self.run_best = (value, x)
         if self.checkpoint is not None and self.best is not None:
             _write_checkpoint(self.checkpoint, self.problem.params.names, self.history, self.best)
         if self.progress is not None:
@@ -296,10 +350,11 @@ def _predicted_decrease(res) -> float:
     return float(0.5 * g @ np.asarray(res.hess_inv) @ g)
 
 
-def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray):
-    """Gauss–Newton covariance of x from central differences of the residuals, each term
+def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: int = FOLD_REPEATS):
+    """Covariance of x: Gauss–Newton from central differences of the residuals, each term
     weighted by its own residual variance (a measurement that fits worse than its stated
-    noise counts for less)."""
+    noise counts for less), plus the scatter that other fold patterns of the Cusick terms
+    would cause (`_fold_covariance`). Returns (cov, stderr of x, drapes simulated)."""
     P = problem.size
     steps = np.eye(P) * FD_STEP
     xs = jnp.asarray(np.concatenate([x + steps, x - steps]))
@@ -313,7 +368,6 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray):
         np.full(m, 1.0 / np.sqrt(max(np.sum(rt**2) / max(m * (1 - P / r.size), 1.0), 1.0)))
         for m, rt in zip(sizes, np.split(r, np.cumsum(sizes)[:-1]))])
     J = J * weight[:, None]
-    s2 = 1.0
     # columns scaled to unit norm, so that the conditioning test compares like with like;
     # directions the data do not constrain get infinite variance (a pseudo-inverse would
     # give them zero, i.e. claim perfect knowledge)
@@ -323,11 +377,55 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray):
     w, V = np.linalg.eigh(Js.T @ Js)
     null = w <= 1e-10 * max(w.max(), 1e-300)
     cov_s = (V[:, ~null] / w[~null]) @ V[:, ~null].T
-    scale = np.where(dead, np.inf, 1.0 / np.where(dead, 1.0, norms))
-    cov = s2 * cov_s * np.outer(scale, scale)
+    scale = np.where(dead, 0.0, 1.0 / np.where(dead, 1.0, norms))
+    cov = cov_s * np.outer(scale, scale)  # (JᵀJ)⁻¹ on the constrained directions
+    cov_fold, n_fold = _fold_covariance(problem, x, r, J, weight, cov, fold_repeats)
+    cov = cov + cov_fold
     unconstrained = dead | np.any(null[None, :] & (V**2 > 1e-12), axis=1)
     sd = np.where(unconstrained, np.inf, np.sqrt(np.clip(np.diag(cov), 0, None)))
-    return cov, sd, 2 * P
+    cov = np.where(unconstrained[:, None] | unconstrained[None, :], np.inf, cov)
+    return cov, sd, 2 * P + n_fold
+
+
+def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarray, weight: np.ndarray,
+                     cov: np.ndarray, repeats: int) -> tuple[np.ndarray, int]:
+    """Covariance of x due to where a Cusick specimen's folds fell, and the drapes it took.
+
+    The measured drape is one of many fold patterns the fabric can form, and the fitted
+    parameters are those that make the simulated pattern match it. Each Cusick term is
+    re-simulated at the optimum from `repeats` fresh start ripples (other seeds); the
+    Gauss–Newton step each changed residual vector would cause, δx_k = −(JᵀJ)⁻¹ Jᵀ Δr_k,
+    is the refit that pattern would give. Their sample covariance (the fitted pattern
+    counting as one more sample, δx = 0) is added to the measurement covariance. The
+    shadow noise already includes the spread between repeats, but as if it were
+    independent between quantiles; a change in the number of folds moves them all
+    together, which only this term captures."""
+    P = problem.size
+    out, n = np.zeros((P, P)), 0
+    if repeats < 1:
+        return out, 0
+    fabric = problem.params.fabric(jnp.asarray(x))
+    offsets = np.cumsum([0] + [t.size for t in problem.terms])
+    for i, term in enumerate(problem.terms):
+        if term.start is None:
+            continue
+        kwargs = dict(term.kwargs)
+        seed = int(kwargs.pop("seed", 0))
+        rows = slice(offsets[i], offsets[i + 1])
+        steps = [np.zeros(P)]
+        for k in range(1, repeats + 1):
+            # seeds far from the ones the noise estimate and the measurement used
+            drape = run_scene(term.scene, fabric, tuple(sorted({**kwargs, "seed": seed + 1000 + k}.items())))
+            n += 1
+            rk = np.asarray(term.residuals(drape))
+            if not np.all(np.isfinite(rk)):
+                continue  # a pattern that did not settle says nothing about this one
+            dr = np.zeros_like(r)
+            dr[rows] = (rk - r[rows]) * weight[rows]
+            steps.append(-cov @ (J.T @ dr))
+        if len(steps) > 1:
+            out += np.cov(np.stack(steps), rowvar=False, ddof=1).reshape(P, P)
+    return out, n
 
 
 def fit_joint(
@@ -344,6 +442,7 @@ def fit_joint(
     resume: bool = False,
     should_stop: Callable[[], bool] | None = None,
     uncertainty: bool = True,
+    fold_repeats: int = FOLD_REPEATS,
 ) -> FitResult:
     """Fit one fabric to several measurements at once.
 
@@ -368,6 +467,9 @@ def fit_joint(
             `FitInterrupted` (the checkpoint stays complete).
         uncertainty: compute standard errors (2P more drapes); without, stderr is NaN
             (e.g. for a preliminary fit whose result only starts another).
+        fold_repeats: fresh fold patterns per Cusick term simulated at the optimum; their
+            effect on the fit is part of the stderr (0: leave it out, which understates
+            the uncertainty of a fit that relies on a Cusick drape).
     """
     t0 = time.perf_counter()
     free = check_free(free)
@@ -404,50 +506,55 @@ def fit_joint(
 
     def optimise(problem, x_start):
         """BFGS from x_start; a failed line search (status ≥ 3) restarts it from where it
-        stopped with a fresh Hessian estimate, while that still makes progress."""
+        stopped with a fresh Hessian estimate, while that still makes progress. Restarts
+        search near where they begin (`RESTART_RADIUS`). Returns (BFGS result, the
+        problem it ended on)."""
         nonlocal nfev
-        y, out = problem.unbounded(x_start), None
+        out = None
         recorder.run_best = (np.inf, None)  # losses are comparable within one problem only
-        for _ in range(1 + RESTARTS):
+        for attempt in range(1 + RESTARTS):
+            if attempt:
+                problem = problem.around(x_start, RESTART_RADIUS)
+            recorder.problem = problem
             try:
-                res = jax.block_until_ready(_bfgs(problem, y, maxiter, gtol, recorder))
+                res, problem = _bfgs(problem, problem.unbounded(x_start), maxiter, gtol, recorder)
             except Exception:
                 logging.getLogger("jax._src.callback").disabled = False
                 if should_stop is not None and should_stop():
                     raise FitInterrupted(checkpoint) from None
                 raise
             nfev += int(res.nfev)
-            improved = out is None or float(res.fun) < float(out.fun) - negligible
-            if out is None or float(res.fun) < float(out.fun):
-                out = res
+            improved = out is None or float(res.fun) < float(out[0].fun) - negligible
+            if out is None or float(res.fun) < float(out[0].fun):
+                out = (res, problem)
             # BFGS can end away from its best evaluation (a line search that overshot onto
             # the flat, saturated edge of the parameter range): go back to the best one
-            f_best, y_best = recorder.run_best
+            f_best, x_best = recorder.run_best
             if f_best < float(res.fun) - negligible:
-                y, improved = jnp.asarray(y_best), True
+                x_start = x_best
             elif int(res.status) < 3 or not improved or _predicted_decrease(res) <= negligible:
                 break
             else:
-                y = res.x
+                x_start = np.asarray(problem.bounded(res.x))
         return out
 
     for start in _start_points(x0, params.size, starts):
         res = optimise(problem, start)
-        if best is None or float(res.fun) < float(best.fun):
+        if best is None or float(res[0].fun) < float(best[0].fun):
             best = res
     # Cusick folds: re-form them at the fitted fabric and refit, while that fits better
     for _ in range(FOLD_ROUNDS if any(t.start is not None for t in problem.terms) else 0):
-        x = np.asarray(problem.bounded(best.x))
+        x = np.asarray(best[1].bounded(best[0].x))
         fitted_now = params.fabric(jnp.asarray(x))
-        refolded = [refold(t, fitted_now) for t in problem.terms]
+        refolded = [refold(t, fitted_now) for t in best[1].terms]
         if not any(changed for _, changed in refolded):
             break  # the same number of folds forms at the fitted fabric: nothing to refit
-        candidate = Problem(params, tuple(t for t, _ in refolded))
-        res = optimise(candidate, x)
-        if float(res.fun) >= float(best.fun) - negligible:
+        res = optimise(Problem(params, tuple(t for t, _ in refolded)), x)
+        if float(res[0].fun) >= float(best[0].fun) - negligible:
             break
-        problem, best = candidate, res
+        best = res
 
+    best, problem = best
     x = np.asarray(problem.bounded(best.x))
     drapes = problem.drapes(jnp.asarray(x))
     r = np.asarray(problem.residuals(jnp.asarray(x), drapes))
@@ -466,7 +573,7 @@ def fit_joint(
         why = {1: "reached maxiter", 2: "NaN or inf in the loss"}.get(status, "line search failed")
         message = f"did not converge: {why} after {int(best.nit)} iterations (|grad| {grad_inf:.1e})"
 
-    cov, sd_x, n_jac = _uncertainty(problem, x, r) if settled and uncertainty else (
+    cov, sd_x, n_jac = _uncertainty(problem, x, r, fold_repeats) if settled and uncertainty else (
         np.full((problem.size,) * 2, np.nan), np.full(problem.size, np.nan), 0)
     fitted = params.fabric(jnp.asarray(x))
     values = params.values(fitted)

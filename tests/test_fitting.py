@@ -198,6 +198,26 @@ def test_cusick_scan_any_rotation(cotton):
     assert abs(result.values["bend"][0] - 1.6e-5) < 3 * result.stderr["bend"][0]
 
 
+def test_cusick_stderr_includes_the_fold_pattern(cotton):
+    # measured folds (seed 3) differ from the simulated ones (seed 0): the fitted bend
+    # depends on that, and the stderr must say how much
+    from fitting.calibrate import Problem, _uncertainty
+
+    _, r = lab.shadow_profile(lab.cusick(cotton, resolution=0.012, seed=3), 360)
+    target = np.asarray(r) + np.random.default_rng(1).normal(0, 1e-3, 360)
+    result = fitting.fit("cusick", target, fabric=cotton.replace(bend=cotton.bend * 1.5), free=("bend",),
+                         noise=1e-3, resolution=0.012)
+    assert result.converged, result.message
+    err = abs(result.values["bend"][0] - 1.6e-5)
+    assert err < 2 * result.stderr["bend"][0]
+    problem = Problem(fitting.Parameters(("bend",), result.fabric), result.terms)
+    x = np.zeros(1)
+    residuals = np.asarray(problem.residuals(x))
+    _, sd_without, _ = _uncertainty(problem, x, residuals, fold_repeats=0)
+    _, sd_with, _ = _uncertainty(problem, x, residuals, fold_repeats=4)
+    assert sd_with[0] > sd_without[0]
+
+
 def test_not_converged_is_reported(cotton, strips):
     result = fitting.fit("cantilever", scan(strips["warp"]), fabric=cotton.replace(bend=cotton.bend * 3), maxiter=1)
     assert not result.converged and "did not converge" in result.message
