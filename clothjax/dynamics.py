@@ -1,8 +1,10 @@
 """Cloth dynamics as a pure JAX ODE integrated with diffrax.
 
-The state is y = (x, v) of the free particles; the vector field is
+The state is y = (x, v) of all N particles, (N, 3) each; the vector field is
 ẋ = v, v̇ = M⁻¹ f(x, v) with f = −∇E(x) (elastic, gravity, contact, springs) minus
-mass-proportional damping and spring dashpots. Any diffrax solver integrates it
+mass-proportional damping and spring dashpots, and v̇ = 0 for held particles (which start at
+rest and so stay put). Carrying the held particles along costs a few rows and saves the
+gathers and scatters between free and all particles in every step. Any diffrax solver integrates it
 (`diffrax.Tsit5` with adaptive steps for accuracy); `SymplecticEuler` is the cloth
 simulators' semi-implicit Euler (v₁ = v₀ + h a(x₀, v₀), x₁ = x₀ + h v₁), optionally with
 Provot's over-elongation correction after each step.
@@ -28,13 +30,11 @@ from .scene import Scene
 
 
 def vector_field(t, y, args):
-    """dy/dt for y = (x, v) of the free particles; args = (scene, fabric)."""
+    """dy/dt for y = (x, v), (N, 3) each, m and m/s; args = (scene, fabric)."""
     scene, fabric = args
-    q, v = y
-    x = scene.expand(q)
-    v_all = jnp.zeros_like(x).at[scene.free].set(v)
-    f = scene.forces(x, v_all, fabric)[scene.free]
-    return v, f / scene.mass(fabric)[scene.free][:, None]
+    x, v = y
+    a = scene.forces(x, v, fabric) / scene.mass(fabric)[:, None]
+    return v, jnp.where(scene.is_free[:, None], a, 0.0)
 
 
 def cloth_term() -> diffrax.ODETerm:
@@ -64,18 +64,16 @@ class SymplecticEuler(diffrax.AbstractSolver):
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump
-        q0, v0 = y0
-        h = t1 - t0
+        x0, v0 = y0
+        h = jnp.asarray(t1 - t0, dtype=x0.dtype)  # times are float64; keep a float32 state float32
         _, a0 = terms.vf(t0, y0, args)
         v1 = v0 + h * a0
-        q1 = q0 + h * v1
+        x1 = x0 + h * v1
         if self.max_strain is not None:
             scene = args[0]
-            x1 = limit_elongation(scene.expand(q1), scene.edges, scene.edge_rest, scene.held,
-                                  self.max_strain, self.iterations)
-            q1 = x1[scene.free]
-            v1 = (q1 - q0) / h
-        y1 = (q1, v1)
+            x1 = limit_elongation(x1, scene.edges, scene.edge_rest, scene.held, self.max_strain, self.iterations)
+            v1 = (x1 - x0) / h
+        y1 = (x1, v1)
         return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
 
     def func(self, terms, t0, y0, args):
@@ -137,24 +135,25 @@ def simulate(
     solver = SymplecticEuler() if solver is None else solver
     saveat = diffrax.SaveAt(t1=True) if saveat is None else saveat
     x_start = scene.positions if x0 is None else jnp.asarray(x0, dtype=scene.positions.dtype)
+    x_start = jnp.where(scene.is_free[:, None], x_start, scene.positions)
     v_start = jnp.zeros_like(x_start) if v0 is None else jnp.asarray(v0, dtype=x_start.dtype)
-    y0 = (x_start[scene.free], v_start[scene.free])
+    y0 = (x_start, jnp.where(scene.is_free[:, None], v_start, 0.0))
+    # diffrax promotes the state to the dtype of the times: a float32 scene keeps float32
+    # times (float64 ones would double every step's memory traffic)
+    time = lambda t: jnp.asarray(t, dtype=x_start.dtype)
     sol = diffrax.diffeqsolve(
-        cloth_term(), solver, t0=0.0, t1=t1, dt0=dt, y0=y0, args=(scene, fabric), saveat=saveat,
+        cloth_term(), solver, t0=time(0.0), t1=time(t1), dt0=time(dt), y0=y0, args=(scene, fabric), saveat=saveat,
         stepsize_controller=stepsize_controller, adjoint=adjoint, max_steps=max_steps, throw=throw,
     )
-    q, v = sol.ys
+    positions, velocities = sol.ys
     if throw:
-        bad = ~jnp.all(jnp.isfinite(q)) | (jnp.max(jnp.abs(v)) > max_speed)
-        q = eqx.error_if(
-            q, bad,
+        bad = ~jnp.all(jnp.isfinite(positions)) | (jnp.max(jnp.abs(velocities)) > max_speed)
+        positions = eqx.error_if(
+            positions, bad,
             "simulate blew up (NaN positions or particles faster than max_speed): the time step is "
             "too large for the stiffest spring; use dt <= clothjax.stable_time_step(scene, fabric), "
             "an adaptive solver (diffrax.Tsit5 with a PIDController), or settle() for a static drape",
         )
-    expand = jax.vmap(scene.expand)
-    positions = expand(q)
-    velocities = jax.vmap(lambda w: jnp.zeros_like(scene.positions).at[scene.free].set(w))(v)
     return Trajectory(sol.ts, positions, velocities)
 
 

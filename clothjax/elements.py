@@ -309,10 +309,58 @@ class Bending(AbstractElements):
         )
 
 
-class Springs(AbstractElements):
+def _spring_lengths(dx, axis: int):
+    # coincident ends give zero force, not NaN
+    return jnp.sqrt(jnp.sum(dx * dx, axis) + jnp.finfo(dx.dtype).tiny)
+
+
+def _spring_energy(dx, stiffness, rest, axis: int):
+    """Σ ½k(|Δx| − l₀)² over a batch of springs, J; `axis` is the components' axis."""
+    return jnp.sum(0.5 * stiffness * (_spring_lengths(dx, axis) - rest) ** 2)
+
+
+def _spring_potential(dx, dv, stiffness, rest, damping, axis: int):
+    """Elastic energy of a batch of springs plus their dashpots' Rayleigh dissipation
+    Σ ½c(n·Δv)² (n = Δx/|Δx| held fixed), J and W.
+
+    Its gradient in Δx = x_j − x_i is the pull of each spring on its particle i (the push on
+    j is the opposite), in Δv its dashpot force: one reverse pass gives both."""
+    n = jax.lax.stop_gradient(dx / jnp.expand_dims(_spring_lengths(dx, axis), axis))
+    return _spring_energy(dx, stiffness, rest, axis) + jnp.sum(0.5 * damping * jnp.sum(n * dv, axis) ** 2)
+
+
+def _spring_pulls(dx, dv, stiffness, rest, damping, axis: int):
+    """Force of each spring (elastic + dashpot) on its first particle, N (shape of dx)."""
+    g_x, g_v = jax.grad(_spring_potential, argnums=(0, 1))(dx, dv, stiffness, rest, damping, axis)
+    return g_x + g_v
+
+
+class AbstractSprings(AbstractElements):
     """Explicit pair springs with dashpots: seams, user springs, classic mass-spring nets.
 
-    Force on particle j: −k (l − l₀) d − c ((v_j − v_i)·d) d, with d the unit vector i→j.
+    Force on particle j: −k (l − l₀) d − c ((v_j − v_i)·d) d, with d the unit vector i→j;
+    the forces derive from the energy ½k(l − l₀)² and the Rayleigh dissipation ½c(d·Δv)²
+    (`_spring_potential`). Two storage layouts of the same springs: `Springs` (a list of
+    pairs, any topology) and `OffsetSprings` (grouped by index offset, for regular nets).
+    """
+
+    index: eqx.AbstractVar[Int[Array, "E 2"]]
+
+    @abc.abstractmethod
+    def forces(self, x: Float[Array, "N 3"], v: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
+        """Elastic + dashpot force on every particle, N."""
+
+    @abc.abstractmethod
+    def pairs(self) -> "Springs":
+        """The springs as a list of pairs."""
+
+    def damping_forces(self, x: Float[Array, "N 3"], v: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
+        """Dashpot forces alone on every particle, N."""
+        return self.forces(x, v) - self.forces(x, jnp.zeros_like(v))
+
+
+class Springs(AbstractSprings):
+    """Pair springs stored as a list of pairs (any topology); see `AbstractSprings`.
 
     Attributes:
         index: (E, 2) particle pairs.
@@ -344,10 +392,91 @@ class Springs(AbstractElements):
 
         return jax.vmap(one)(self, x[self.index])
 
-    def damping_forces(self, x: Float[Array, "N 3"], v: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
-        """Dashpot forces on every particle, N."""
+    def pairs(self) -> "Springs":
+        return self
+
+    def forces(self, x, v):
         i, j = self.index[:, 0], self.index[:, 1]
-        d = x[j] - x[i]
-        d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
-        f = (self.damping * jnp.sum((v[j] - v[i]) * d, axis=1))[:, None] * d
-        return jnp.zeros_like(x).at[i].add(f).at[j].add(-f)
+        pull = _spring_pulls(x[j] - x[i], v[j] - v[i], self.stiffness, self.rest, self.damping, -1)
+        return jnp.zeros_like(x).at[i].add(pull).at[j].add(-pull)
+
+    def by_offset(self, max_fill: float = 2.0) -> "AbstractSprings":
+        """The same springs as `OffsetSprings` when that layout holds them compactly
+        (at most `max_fill` slots per spring: a regular net), else `self`. Needs concrete
+        indices (call it outside jit)."""
+        index = np.asarray(self.index)
+        if index.shape[0] == 0:
+            return self
+        n = int(index.max()) + 1
+        offsets = np.unique(np.abs(index[:, 1] - index[:, 0]))
+        if offsets[0] == 0 or len(offsets) * n > max_fill * index.shape[0]:
+            return self
+        return OffsetSprings.from_pairs(index, self.rest, self.stiffness, self.damping, n)
+
+
+class OffsetSprings(AbstractSprings):
+    """Pair springs grouped by index offset: group g holds the springs (i, i + offsets[g]).
+
+    On a regular net (a grid's rows, columns, diagonals and skip-one bend springs) a few
+    offsets hold every spring, and each group's forces are shifted copies of the position
+    array: no gathers or scatters, which dominate the pair layout's cost on a CPU. Slots
+    without a spring have zero stiffness and damping. Build with `Springs.by_offset()`.
+
+    Attributes:
+        offsets: (G,) index offsets (static).
+        rest, stiffness, damping: (G, N) per slot: m, N/m, N·s/m (slot (g, i) is the spring
+            from particle i to i + offsets[g]).
+        index: (E, 2) the springs as pairs (for the equilibrium solver's stiffness).
+        slot: (E,) each pair's position in the flattened (G, N) arrays.
+    """
+
+    offsets: tuple[int, ...] = eqx.field(static=True)
+    rest: Float[Array, "G N"]
+    stiffness: Float[Array, "G N"]
+    damping: Float[Array, "G N"]
+    index: Int[Array, "E 2"]
+    slot: Int[Array, " E"]
+
+    @classmethod
+    def from_pairs(cls, index, rest, stiffness, damping, n_particles: int) -> "OffsetSprings":
+        index = np.asarray(index)
+        lo, hi = index.min(1), index.max(1)
+        offsets = np.unique(hi - lo)
+        group = np.searchsorted(offsets, hi - lo)
+        slot = group * n_particles + lo
+        if len(np.unique(slot)) != len(slot):
+            raise ValueError("two springs join the same pair of particles: merge them first")
+        per_slot = lambda a, fill: jnp.full(len(offsets) * n_particles, fill, dtype=float).at[slot].set(
+            jnp.broadcast_to(jnp.asarray(a, dtype=float), (len(slot),))).reshape(len(offsets), n_particles)
+        return cls(offsets=tuple(int(d) for d in offsets), rest=per_slot(rest, 1.0), stiffness=per_slot(stiffness, 0.0),
+                   damping=per_slot(damping, 0.0), index=jnp.asarray(index, dtype=jnp.int32),
+                   slot=jnp.asarray(slot, dtype=jnp.int32))
+
+    def pairs(self) -> Springs:
+        """The same springs as a list of pairs."""
+        take = lambda a: a.reshape(-1)[self.slot]
+        lo, hi = jnp.min(self.index, 1), jnp.max(self.index, 1)
+        return Springs(jnp.stack([lo, hi], 1), take(self.rest), take(self.stiffness), take(self.damping))
+
+    def _shifted(self, a: Float[Array, "3 N"]) -> Float[Array, "G 3 N"]:
+        """a[:, i + offset] − a[:, i] for every group (wrapping round; those slots are empty)."""
+        return jnp.stack([jnp.roll(a, -d, axis=1) for d in self.offsets]) - a[None]
+
+    def local_energy(self, x, fabric):
+        raise NotImplementedError("OffsetSprings has no per-element form: use energy()")
+
+    def energy(self, x, fabric=None):
+        # components first: every group is then a contiguous shift of the array
+        return _spring_energy(self._shifted(x.T), self.stiffness, self.rest, 1)
+
+    def energies(self, x, fabric=None):
+        return self.pairs().energies(x, fabric)
+
+    def tangent_stiffness(self, x, fabric):
+        return self.pairs().tangent_stiffness(x, fabric)
+
+    def forces(self, x, v):
+        xt, vt = x.T, v.T
+        pull = _spring_pulls(self._shifted(xt), self._shifted(vt), self.stiffness, self.rest, self.damping, 1)
+        push = sum(jnp.roll(pull[g], d, axis=1) for g, d in enumerate(self.offsets))
+        return (jnp.sum(pull, 0) - push).T

@@ -17,7 +17,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .banded import BandedLayout, band_ordering
 from .contact import Collider, Contact
-from .elements import Bending, Springs, StretchShear
+from .elements import AbstractSprings, Bending, StretchShear
 from .fabric import GRAVITY, Fabric
 from .mesh import Cloth, MeshError
 
@@ -35,26 +35,29 @@ class Scene(eqx.Module):
         positions: (N, 3) start positions, m; held particles stay there.
         free: (n,) indices of the free particles, in the solver's (band) order.
         area: (N,) lumped rest area of each particle, m² (mass = fabric.density × area).
-        stretch_shear, bending: the cloth's spring sets.
-        springs: extra pair springs (seams, user springs) or None.
+        stretch_shear, bending: the cloth's spring sets (None in a pure spring net).
+        springs: explicit pair springs (seams, user springs, a classic mass-spring net) or
+            None, in the layout that evaluates them fastest (`Springs.by_offset`).
         contact: colliders and penalty, or None.
         gravity: (3,) gravitational acceleration, m/s² (lab scenes: (0, 0, −9.80665)).
         edges, edge_rest: (E, 2) mesh edges and their rest lengths (m), for strain limits.
+        is_free: (N,) mask of the particles that move.
     """
 
     positions: Float[Array, "N 3"]
     free: Int[Array, " n"]
     area: Float[Array, " N"]
-    stretch_shear: StretchShear
-    bending: Bending
-    springs: Springs | None
+    stretch_shear: StretchShear | None
+    bending: Bending | None
+    springs: AbstractSprings | None
     contact: Contact | None
     gravity: Float[Array, "3"]
     edges: Int[Array, "E 2"]
     edge_rest: Float[Array, " E"]
+    is_free: Bool[Array, " N"]
     layout: BandedLayout
-    stretch_shear_slots: Int[Array, "E 9 9"]
-    bending_slots: Int[Array, "E 18 18"]
+    stretch_shear_slots: Int[Array, "E 9 9"] | None
+    bending_slots: Int[Array, "E 18 18"] | None
     springs_slots: Int[Array, "E 6 6"] | None
     contact_slots: Int[Array, "n 3 3"] | None
     diagonal_slots: Int[Array, " m"]
@@ -67,10 +70,12 @@ class Scene(eqx.Module):
         positions: ArrayLike | None = None,
         held: ArrayLike | None = None,
         colliders: tuple[Collider, ...] = (),
-        springs: Springs | None = None,
+        springs: AbstractSprings | None = None,
         gravity: ArrayLike = (0.0, 0.0, -GRAVITY),
         contact_stiffness: float = 1e6,
         contact_margin: float = 5e-4,
+        membrane: bool = True,
+        area: ArrayLike | None = None,
     ) -> "Scene":
         """Build a scene from a flat pattern.
 
@@ -79,8 +84,14 @@ class Scene(eqx.Module):
             positions: (N, 3) start positions (default: the flat pattern at z = 0).
             held: (N,) bool mask of particles held in place (clamped, pinned).
             colliders: rigid solids the cloth rests on.
-            springs: extra springs, e.g. seams.
+            springs: extra springs, e.g. seams (`Springs`; regular nets are converted to
+                `OffsetSprings`).
             gravity: (3,) m/s².
+            membrane: False for a classic mass-spring net: the cloth's triangles then carry
+                no stretch, shear or bending energy (the fabric's elastic parameters are
+                unused) and `springs` alone hold it together.
+            area: (N,) lumped area per particle, m² (default: from the triangles); the
+                particle masses are fabric.density × area.
         """
         n_all = cloth.n_particles
         if positions is None:
@@ -96,11 +107,19 @@ class Scene(eqx.Module):
         if held.all():
             raise MeshError("every particle is held: nothing can move")
 
-        stretch_shear = StretchShear.build(cloth, held)
-        bending = Bending.build(cloth, held)
-        index_sets = [np.asarray(stretch_shear.index), np.asarray(bending.index)]
+        if area is None:
+            area = cloth.vertex_areas()
+        area = np.broadcast_to(np.asarray(area, dtype=np.float64), (n_all,))
+        if not np.all(np.isfinite(area) & (area > 0)):
+            raise MeshError("area must be positive and finite for every particle")
+        stretch_shear = StretchShear.build(cloth, held) if membrane else None
+        bending = Bending.build(cloth, held) if membrane else None
+        index_sets = [np.asarray(e.index) for e in (stretch_shear, bending) if e is not None]
         if springs is not None:
+            springs = springs.by_offset() if hasattr(springs, "by_offset") else springs
             index_sets.append(np.asarray(springs.index))
+        if not index_sets:
+            raise MeshError("nothing holds the cloth together: no membrane and no springs")
 
         free = np.nonzero(~held)[0]
         local = -np.ones(n_all, np.int64)
@@ -123,21 +142,26 @@ class Scene(eqx.Module):
         slots = lambda index: jnp.asarray(layout.element_slots(dofs(index)))
         contact = Contact(colliders, contact_stiffness, contact_margin) if colliders else None
 
-        edges = cloth.edges()
+        if membrane:
+            edges = cloth.edges()
+            edge_rest = np.linalg.norm(cloth.uv[edges[:, 1]] - cloth.uv[edges[:, 0]], axis=1)
+        else:  # a spring net's strain limit applies to its springs
+            edges, edge_rest = np.asarray(springs.pairs().index), np.asarray(springs.pairs().rest)
         return cls(
             positions=jnp.asarray(positions),
             free=jnp.asarray(free, dtype=jnp.int32),
-            area=jnp.asarray(cloth.vertex_areas()),
+            area=jnp.asarray(area),
             stretch_shear=stretch_shear,
             bending=bending,
             springs=springs,
             contact=contact,
             gravity=jnp.asarray(gravity, dtype=float).reshape(3),
             edges=jnp.asarray(edges),
-            edge_rest=jnp.asarray(np.linalg.norm(cloth.uv[edges[:, 1]] - cloth.uv[edges[:, 0]], axis=1)),
+            edge_rest=jnp.asarray(edge_rest),
+            is_free=jnp.asarray(~held),
             layout=layout,
-            stretch_shear_slots=slots(stretch_shear.index),
-            bending_slots=slots(bending.index),
+            stretch_shear_slots=None if stretch_shear is None else slots(stretch_shear.index),
+            bending_slots=None if bending is None else slots(bending.index),
             springs_slots=None if springs is None else slots(springs.index),
             contact_slots=None if contact is None else slots(free[:, None]),
             diagonal_slots=jnp.asarray(layout.diagonal_slots()),
@@ -151,7 +175,13 @@ class Scene(eqx.Module):
     @property
     def held(self) -> Bool[Array, " N"]:
         """(N,) mask of held particles."""
-        return jnp.ones(self.n_particles, bool).at[self.free].set(False)
+        return ~self.is_free
+
+    def astype(self, dtype) -> "Scene":
+        """The scene with its floating-point arrays in `dtype` (e.g. jnp.float32 for fast
+        dynamics; static drapes need float64, see `clothjax/__init__.py`)."""
+        cast = lambda a: a.astype(dtype) if eqx.is_array(a) and jnp.issubdtype(a.dtype, jnp.floating) else a
+        return jax.tree.map(cast, self)
 
     def expand(self, q: Float[Array, "n 3"]) -> Float[Array, "N 3"]:
         """All particle positions from the free ones (held particles at their positions)."""
@@ -162,27 +192,34 @@ class Scene(eqx.Module):
         return fabric.density * self.area
 
     # ------------------------------------------------------------------ physics
-    def potential_energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
-        """Elastic + gravitational + contact + spring energy, J."""
-        e = self.stretch_shear.energy(x, fabric) + self.bending.energy(x, fabric)
-        if self.springs is not None:
-            e = e + self.springs.energy(x, fabric)
+    def _field_energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
+        """Everything but the explicit springs: membrane, bending, contact, gravity, J."""
+        e = -jnp.sum(self.mass(fabric) * (x @ self.gravity))
+        for elements in (self.stretch_shear, self.bending):
+            if elements is not None:
+                e = e + elements.energy(x, fabric)
         if self.contact is not None:
             e = e + self.contact.energy(x, self.area)
-        return e - jnp.sum(self.mass(fabric) * (x @ self.gravity))
+        return e
+
+    def potential_energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
+        """Elastic + gravitational + contact + spring energy, J."""
+        e = self._field_energy(x, fabric)
+        return e if self.springs is None else e + self.springs.energy(x, fabric)
 
     def forces(self, x: Float[Array, "N 3"], v: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, "N 3"]:
-        """Total force on every particle, N: −∇E plus mass-proportional and spring damping."""
-        f = -jax.grad(self.potential_energy)(x, fabric)
-        f = f - (fabric.damping * self.mass(fabric))[:, None] * v
-        if self.springs is not None:
-            f = f + self.springs.damping_forces(x, v)
-        return f
+        """Total force on every particle, N: −∇E plus mass-proportional and spring damping
+        (the springs give their elastic and dashpot forces in one pass)."""
+        f = -jax.grad(self._field_energy)(x, fabric) - (fabric.damping * self.mass(fabric))[:, None] * v
+        return f if self.springs is None else f + self.springs.forces(x, v)
 
     def constant_stiffness(self, fabric: Fabric) -> Float[Array, " size"]:
         """The part of the tangent stiffness that does not depend on the positions (the
         bend springs, which are quadratic), banded, N/m."""
-        return self.layout.zeros().at[self.bending_slots].add(self.bending.tangent_stiffness(self.positions, fabric))
+        flat = self.layout.zeros()
+        if self.bending is None:
+            return flat
+        return flat.at[self.bending_slots].add(self.bending.tangent_stiffness(self.positions, fabric))
 
     def tangent_stiffness(self, x: Float[Array, "N 3"], fabric: Fabric,
                           constant: Float[Array, " size"] | None = None) -> Float[Array, " size"]:
@@ -190,7 +227,8 @@ class Scene(eqx.Module):
         the Hessian of the potential energy, see `AbstractElements.tangent_stiffness`),
         banded, N/m. Pass `constant_stiffness(fabric)` when calling it repeatedly."""
         flat = self.constant_stiffness(fabric) if constant is None else constant
-        flat = flat.at[self.stretch_shear_slots].add(self.stretch_shear.tangent_stiffness(x, fabric))
+        if self.stretch_shear is not None:
+            flat = flat.at[self.stretch_shear_slots].add(self.stretch_shear.tangent_stiffness(x, fabric))
         if self.springs is not None:
             flat = flat.at[self.springs_slots].add(self.springs.tangent_stiffness(x, fabric))
         if self.contact is not None:
