@@ -146,14 +146,14 @@ def run_clothjax(dim: int, frames: int, grad: bool) -> dict:
 
 
 def run_batch(dim: int, frames: int, batch: int) -> dict:
-    """Per-cloth cost of `batch` fabrics (densities 0.5–2× Warp's) in one vmapped simulate,
+    """Per-cloth cost of `batch` fabrics (densities 1–2× Warp's) in one vmapped simulate,
     against one cloth at a time."""
     scene, fabric, _, _ = clothjax_scene(dim)
-    scale = jnp.geomspace(0.5, 2.0, batch).astype(jnp.float32)
+    scale = jnp.geomspace(1.0, 2.0, batch).astype(jnp.float32)  # lighter ones need smaller steps
     fabrics = jax.vmap(lambda s: eqx.tree_at(lambda f: f.density, fabric, fabric.density * s))(scale)
-    batched = jax.jit(jax.vmap(clothjax_final, in_axes=(None, 0, None)), static_argnums=2)
+    batched = eqx.filter_jit(jax.vmap(clothjax_final, in_axes=(None, 0, None)))
     _, seconds = timed(batched, scene, fabrics, frames)
-    single = jax.jit(clothjax_final, static_argnums=2)
+    single = eqx.filter_jit(clothjax_final)
     _, one = timed(single, scene, fabric, frames)
     per_cloth = 1e3 * seconds / frames / batch
     return {"batch": batch, "batch_ms_per_frame": 1e3 * seconds / frames, "batch_ms_per_cloth_frame": per_cloth,

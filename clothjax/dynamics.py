@@ -21,6 +21,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .banded import BandedLayout
@@ -113,7 +114,7 @@ def simulate(
     x0: Float[Array, "N 3"] | None = None,
     v0: Float[Array, "N 3"] | None = None,
     stepsize_controller: diffrax.AbstractStepSizeController = diffrax.ConstantStepSize(),
-    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
+    adjoint: diffrax.AbstractAdjoint | None = None,
     max_steps: int | None = 1_000_000,
     max_speed: float = 100.0,
     throw: bool = True,
@@ -127,7 +128,11 @@ def simulate(
         solver: a diffrax solver (default `SymplecticEuler()`).
         saveat: what to save (default: the final state).
         x0, v0: (N, 3) start positions and velocities (default: scene.positions, rest).
-        adjoint: how gradients flow through the solve (diffrax adjoints).
+        adjoint: how gradients flow through the solve (a diffrax adjoint). Default: with a
+            constant step, keep every step's state for the backward pass when that takes
+            at most `CHECKPOINT_BYTES` (no recomputation: measured 1.26× faster than
+            diffrax's default binomial checkpointing through 960 steps), else
+            diffrax's `RecursiveCheckpointAdjoint` with its default checkpoints.
         max_speed: a particle faster than this (m/s) means the integration blew up.
 
     Differentiable (jax.grad) through the solve with respect to fabric and scene.
@@ -138,6 +143,9 @@ def simulate(
     x_start = jnp.where(scene.is_free[:, None], x_start, scene.positions)
     v_start = jnp.zeros_like(x_start) if v0 is None else jnp.asarray(v0, dtype=x_start.dtype)
     y0 = (x_start, jnp.where(scene.is_free[:, None], v_start, 0.0))
+    if adjoint is None:
+        adjoint = diffrax.RecursiveCheckpointAdjoint(
+            checkpoints=_store_all_steps(t1, dt, stepsize_controller, max_steps, x_start))
     # diffrax promotes the state to the dtype of the times: a float32 scene keeps float32
     # times (float64 ones would double every step's memory traffic)
     time = lambda t: jnp.asarray(t, dtype=x_start.dtype)
@@ -155,6 +163,22 @@ def simulate(
             "an adaptive solver (diffrax.Tsit5 with a PIDController), or settle() for a static drape",
         )
     return Trajectory(sol.ts, positions, velocities)
+
+
+CHECKPOINT_BYTES = 2**30
+"""Memory `simulate` may spend on keeping every step's state for gradients, bytes."""
+
+
+def _store_all_steps(t1, dt, controller, max_steps, x) -> int | None:
+    """Checkpoints for storing every step, if they fit in `CHECKPOINT_BYTES`, else None."""
+    if not isinstance(controller, diffrax.ConstantStepSize) or max_steps is None:
+        return None
+    try:
+        steps = int(np.ceil(float(t1) / float(dt) * (1 + 1e-6))) + 1
+    except (TypeError, jax.errors.ConcretizationTypeError):  # traced times
+        return None
+    steps = min(steps, max_steps)
+    return steps if steps * 2 * x.size * x.dtype.itemsize <= CHECKPOINT_BYTES else None
 
 
 def total_energy(scene: Scene, fabric: Fabric, x: Float[Array, "N 3"], v: Float[Array, "N 3"]) -> Float[Array, ""]:

@@ -24,6 +24,7 @@ and a `Fabric`:
 from __future__ import annotations
 
 import abc
+import functools
 
 import equinox as eqx
 import jax
@@ -309,30 +310,47 @@ class Bending(AbstractElements):
         )
 
 
-def _spring_lengths(dx, axis: int):
+def _spring_lengths(dx):
     # coincident ends give zero force, not NaN
-    return jnp.sqrt(jnp.sum(dx * dx, axis) + jnp.finfo(dx.dtype).tiny)
+    return jnp.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2] + jnp.finfo(dx[0].dtype).tiny)
 
 
-def _spring_energy(dx, stiffness, rest, axis: int):
-    """Σ ½k(|Δx| − l₀)² over a batch of springs, J; `axis` is the components' axis."""
-    return jnp.sum(0.5 * stiffness * (_spring_lengths(dx, axis) - rest) ** 2)
+def _spring_energy(dx, stiffness, rest):
+    """Σ ½k(|Δx| − l₀)² over a batch of springs, J; dx is the three components of Δx
+    (arrays of one shape: element-wise code that vectorises, whatever the layout)."""
+    return jnp.sum(0.5 * stiffness * (_spring_lengths(dx) - rest) ** 2)
 
 
-def _spring_potential(dx, dv, stiffness, rest, damping, axis: int):
-    """Elastic energy of a batch of springs plus their dashpots' Rayleigh dissipation
-    Σ ½c(n·Δv)² (n = Δx/|Δx| held fixed), J and W.
-
-    Its gradient in Δx = x_j − x_i is the pull of each spring on its particle i (the push on
-    j is the opposite), in Δv its dashpot force: one reverse pass gives both."""
-    n = jax.lax.stop_gradient(dx / jnp.expand_dims(_spring_lengths(dx, axis), axis))
-    return _spring_energy(dx, stiffness, rest, axis) + jnp.sum(0.5 * damping * jnp.sum(n * dv, axis) ** 2)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _spring_pulls(dx, dv, stiffness, rest, damping, axis: int):
-    """Force of each spring (elastic + dashpot) on its first particle, N (shape of dx)."""
-    g_x, g_v = jax.grad(_spring_potential, argnums=(0, 1))(dx, dv, stiffness, rest, damping, axis)
-    return g_x + g_v
+def _spring_pulls(dx, dv, stiffness, rest, damping):
+    """Force of each spring (elastic + dashpot) on its first particle, N: three components.
+
+    The gradient of the energy ½k(l − l₀)² in Δx = x_j − x_i plus that of the dashpots'
+    Rayleigh dissipation ½c(n·Δv)² in Δv (n = Δx/l): n (k(l − l₀) + c n·Δv); the push on
+    j is the opposite. Written out (`tests/test_springs.py` checks it against `jax.grad` of
+    `_spring_energy`) so that its derivatives can be too (`_spring_pulls_vjp`)."""
+    length = _spring_lengths(dx)
+    n = [d / length for d in dx]
+    magnitude = stiffness * (length - rest) + damping * _dot(n, dv)
+    return [c * magnitude for c in n]
+
+
+def _spring_pulls_vjp(dx, dv, stiffness, rest, damping, cotangent):
+    """Cotangents of (dx, dv, stiffness, rest, damping) for a cotangent of the pulls."""
+    length = _spring_lengths(dx)
+    n = [d / length for d in dx]
+    rate = _dot(n, dv)
+    magnitude = stiffness * (length - rest) + damping * rate
+    along = _dot(n, cotangent)
+    normal = lambda a: (lambda t: [ai - ni * t for ai, ni in zip(a, n)])(_dot(n, a))  # (I − nnᵀ) a
+    g_perp, v_perp = normal(cotangent), normal(dv)
+    ddx = [magnitude / length * g + along * stiffness * m + along * damping / length * w
+           for g, m, w in zip(g_perp, n, v_perp)]
+    ddv = [along * damping * m for m in n]
+    return ddx, ddv, along * (length - rest), -along * stiffness, along * rate
 
 
 class AbstractSprings(AbstractElements):
@@ -340,7 +358,7 @@ class AbstractSprings(AbstractElements):
 
     Force on particle j: −k (l − l₀) d − c ((v_j − v_i)·d) d, with d the unit vector i→j;
     the forces derive from the energy ½k(l − l₀)² and the Rayleigh dissipation ½c(d·Δv)²
-    (`_spring_potential`). Two storage layouts of the same springs: `Springs` (a list of
+    (`_spring_pulls`). Two storage layouts of the same springs: `Springs` (a list of
     pairs, any topology) and `OffsetSprings` (grouped by index offset, for regular nets).
     """
 
@@ -397,7 +415,8 @@ class Springs(AbstractSprings):
 
     def forces(self, x, v):
         i, j = self.index[:, 0], self.index[:, 1]
-        pull = _spring_pulls(x[j] - x[i], v[j] - v[i], self.stiffness, self.rest, self.damping, -1)
+        dx, dv = x[j] - x[i], v[j] - v[i]
+        pull = jnp.stack(_spring_pulls(dx.T, dv.T, self.stiffness, self.rest, self.damping), 1)
         return jnp.zeros_like(x).at[i].add(pull).at[j].add(-pull)
 
     def by_offset(self, max_fill: float = 2.0) -> "AbstractSprings":
@@ -421,6 +440,8 @@ class OffsetSprings(AbstractSprings):
     offsets hold every spring, and each group's forces are shifted copies of the position
     array: no gathers or scatters, which dominate the pair layout's cost on a CPU. Slots
     without a spring have zero stiffness and damping. Build with `Springs.by_offset()`.
+    Its forces have a hand-written reverse-mode derivative: `jax.grad` works through
+    them, forward mode (`jax.jvp`, diffrax's `ForwardMode`) does not.
 
     Attributes:
         offsets: (G,) index offsets (static).
@@ -458,16 +479,11 @@ class OffsetSprings(AbstractSprings):
         lo, hi = jnp.min(self.index, 1), jnp.max(self.index, 1)
         return Springs(jnp.stack([lo, hi], 1), take(self.rest), take(self.stiffness), take(self.damping))
 
-    def _shifted(self, a: Float[Array, "3 N"]) -> Float[Array, "G 3 N"]:
-        """a[:, i + offset] − a[:, i] for every group (wrapping round; those slots are empty)."""
-        return jnp.stack([jnp.roll(a, -d, axis=1) for d in self.offsets]) - a[None]
-
     def local_energy(self, x, fabric):
         raise NotImplementedError("OffsetSprings has no per-element form: use energy()")
 
     def energy(self, x, fabric=None):
-        # components first: every group is then a contiguous shift of the array
-        return _spring_energy(self._shifted(x.T), self.stiffness, self.rest, 1)
+        return _spring_energy([_shift(self.offsets, c) for c in x.T], self.stiffness, self.rest)
 
     def energies(self, x, fabric=None):
         return self.pairs().energies(x, fabric)
@@ -476,7 +492,46 @@ class OffsetSprings(AbstractSprings):
         return self.pairs().tangent_stiffness(x, fabric)
 
     def forces(self, x, v):
-        xt, vt = x.T, v.T
-        pull = _spring_pulls(self._shifted(xt), self._shifted(vt), self.stiffness, self.rest, self.damping, 1)
-        push = sum(jnp.roll(pull[g], d, axis=1) for g, d in enumerate(self.offsets))
-        return (jnp.sum(pull, 0) - push).T
+        return _offset_forces(self.offsets, x, v, self.stiffness, self.rest, self.damping)
+
+
+def _shift(offsets, a: Float[Array, " N"]) -> Float[Array, "G N"]:
+    """a[i + offset] − a[i] for every group (D a; wrapping round, those slots are empty), for
+    one component: components are kept apart, so every group is a contiguous shift of a
+    1-D array (measured: 3× faster than shifting (3, N) arrays at 16k particles)."""
+    return jnp.stack([jnp.roll(a, -d) for d in offsets]) - a[None]
+
+
+def _shift_transpose(offsets, p: Float[Array, "G N"]) -> Float[Array, " N"]:
+    """Dᵀ p: what the slots' values p add up to on their particles (−p on i, +p on i + offset)."""
+    return sum(jnp.roll(p[g], d) for g, d in enumerate(offsets)) - jnp.sum(p, 0)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _offset_forces(offsets, x, v, stiffness, rest, damping):
+    """Spring forces on every particle (N, 3) of springs in the offset layout: −Dᵀ pulls.
+
+    Its reverse-mode derivative is written out (`_spring_pulls_vjp`): the same shifts and
+    element-wise arithmetic as the forward pass, 1.4× its cost; left to `jax.vjp`, the
+    transposed shifts cost 3.9× (measured at 64², 24k springs). Forward mode (`jax.jvp`)
+    is therefore not available through it."""
+    pulls = _spring_pulls([_shift(offsets, c) for c in x.T], [_shift(offsets, c) for c in v.T], stiffness, rest, damping)
+    return jnp.stack([-_shift_transpose(offsets, p) for p in pulls], 1)
+
+
+def _offset_forces_fwd(offsets, x, v, stiffness, rest, damping):
+    return _offset_forces(offsets, x, v, stiffness, rest, damping), (x, v, stiffness, rest, damping)
+
+
+def _offset_forces_bwd(offsets, residuals, f_bar):
+    x, v, stiffness, rest, damping = residuals
+    dx = [_shift(offsets, c) for c in x.T]
+    dv = [_shift(offsets, c) for c in v.T]
+    pull_bar = [-_shift(offsets, c) for c in f_bar.T]  # f = −Dᵀ p  ⇒  p̄ = −D f̄
+    ddx, ddv, dk, drest, ddamp = _spring_pulls_vjp(dx, dv, stiffness, rest, damping, pull_bar)
+    x_bar = jnp.stack([_shift_transpose(offsets, c) for c in ddx], 1)
+    v_bar = jnp.stack([_shift_transpose(offsets, c) for c in ddv], 1)
+    return x_bar, v_bar, dk, drest, ddamp
+
+
+_offset_forces.defvjp(_offset_forces_fwd, _offset_forces_bwd)

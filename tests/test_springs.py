@@ -4,6 +4,7 @@ classic mass-spring net (NVIDIA Warp's cloth benchmark scene) runs as Warp runs 
 import sys
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -94,3 +95,24 @@ def test_spring_net_needs_springs():
     cloth = cj.mesh.rectangle(0.1, 0.1, 0.05)
     with pytest.raises(cj.MeshError, match="nothing holds the cloth together"):
         cj.Scene.build(cloth, membrane=False)
+
+
+def test_spring_force_jacobian_matches_finite_differences():
+    # gradients through a simulation differentiate the forces, dashpots included; the
+    # offset layout's reverse derivative is written by hand
+    rng = np.random.default_rng(3)
+    for springs, x, v in (grid_springs(dim=4, seed=2), (lambda s, x, v: (s.by_offset(), x, v))(*grid_springs(dim=4, seed=2))):
+        params = (x, v, springs.stiffness, springs.rest, springs.damping)
+
+        def f(x, v, k, rest, c):
+            return eqx.tree_at(lambda s: (s.stiffness, s.rest, s.damping), springs, (k, rest, c)).forces(x, v)
+
+        out, pullback = jax.vjp(f, *params)
+        w = jnp.asarray(rng.normal(size=out.shape))
+        cotangents = pullback(w)
+        for i, p in enumerate(params):
+            u = jnp.asarray(rng.normal(size=p.shape))
+            eps = 1e-6 * (1.0 if i < 2 else float(jnp.max(jnp.abs(p))) + 1e-3)
+            shifted = lambda e: f(*[q + e * u if j == i else q for j, q in enumerate(params)])
+            fd = jnp.vdot(w, (shifted(eps) - shifted(-eps)) / (2 * eps))
+            np.testing.assert_allclose(jnp.vdot(cotangents[i], u), fd, rtol=1e-6, atol=1e-6)
