@@ -150,7 +150,10 @@ def _loss_and_grad(problem: Problem, y):
 def _follow(problem: Problem, shapes) -> Problem:
     """The problem with its Cusick drapes continuing from `shapes` (the same folds, settled
     at a nearby fabric)."""
-    terms = tuple(t if t.start is None else eqx.tree_at(lambda t: t.start, t, s) for t, s in zip(problem.terms, shapes))
+    # through the host: a compiled function's output is committed to its device, and jit
+    # compiles anew (26 s here) for an argument whose placement changed
+    terms = tuple(t if t.start is None else eqx.tree_at(lambda t: t.start, t, jnp.asarray(np.asarray(s)))
+                  for t, s in zip(problem.terms, shapes))
     return eqx.tree_at(lambda p: p.terms, problem, terms)
 
 
