@@ -325,6 +325,15 @@ def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+def _spring_geometry(dx, dv, stiffness, rest, damping):
+    """Length l, direction n (three components), stretching rate n·Δv and pull magnitude
+    k(l − l₀) + c n·Δv of a batch of springs."""
+    length = _spring_lengths(dx)
+    n = [d / length for d in dx]
+    rate = _dot(n, dv)
+    return length, n, rate, stiffness * (length - rest) + damping * rate
+
+
 def _spring_pulls(dx, dv, stiffness, rest, damping):
     """Force of each spring (elastic + dashpot) on its first particle, N: three components.
 
@@ -332,18 +341,13 @@ def _spring_pulls(dx, dv, stiffness, rest, damping):
     Rayleigh dissipation ½c(n·Δv)² in Δv (n = Δx/l): n (k(l − l₀) + c n·Δv); the push on
     j is the opposite. Written out (`tests/test_springs.py` checks it against `jax.grad` of
     `_spring_energy`) so that its derivatives can be too (`_spring_pulls_vjp`)."""
-    length = _spring_lengths(dx)
-    n = [d / length for d in dx]
-    magnitude = stiffness * (length - rest) + damping * _dot(n, dv)
+    _, n, _, magnitude = _spring_geometry(dx, dv, stiffness, rest, damping)
     return [c * magnitude for c in n]
 
 
 def _spring_pulls_vjp(dx, dv, stiffness, rest, damping, cotangent):
     """Cotangents of (dx, dv, stiffness, rest, damping) for a cotangent of the pulls."""
-    length = _spring_lengths(dx)
-    n = [d / length for d in dx]
-    rate = _dot(n, dv)
-    magnitude = stiffness * (length - rest) + damping * rate
+    length, n, rate, magnitude = _spring_geometry(dx, dv, stiffness, rest, damping)
     along = _dot(n, cotangent)
     normal = lambda a: (lambda t: [ai - ni * t for ai, ni in zip(a, n)])(_dot(n, a))  # (I − nnᵀ) a
     g_perp, v_perp = normal(cotangent), normal(dv)
@@ -371,6 +375,10 @@ class AbstractSprings(AbstractElements):
     @abc.abstractmethod
     def pairs(self) -> "Springs":
         """The springs as a list of pairs."""
+
+    def by_offset(self, max_fill: float = 2.0) -> "AbstractSprings":
+        """The springs in the layout that evaluates them fastest (see `Springs.by_offset`)."""
+        return self
 
     def damping_forces(self, x: Float[Array, "N 3"], v: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
         """Dashpot forces alone on every particle, N."""

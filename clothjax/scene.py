@@ -116,7 +116,7 @@ class Scene(eqx.Module):
         bending = Bending.build(cloth, held) if membrane else None
         index_sets = [np.asarray(e.index) for e in (stretch_shear, bending) if e is not None]
         if springs is not None:
-            springs = springs.by_offset() if hasattr(springs, "by_offset") else springs
+            springs = springs.by_offset()
             index_sets.append(np.asarray(springs.index))
         if not index_sets:
             raise MeshError("nothing holds the cloth together: no membrane and no springs")
@@ -146,7 +146,8 @@ class Scene(eqx.Module):
             edges = cloth.edges()
             edge_rest = np.linalg.norm(cloth.uv[edges[:, 1]] - cloth.uv[edges[:, 0]], axis=1)
         else:  # a spring net's strain limit applies to its springs
-            edges, edge_rest = np.asarray(springs.pairs().index), np.asarray(springs.pairs().rest)
+            pairs = springs.pairs()
+            edges, edge_rest = np.asarray(pairs.index), np.asarray(pairs.rest)
         return cls(
             positions=jnp.asarray(positions),
             free=jnp.asarray(free, dtype=jnp.int32),

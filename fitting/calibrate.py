@@ -140,8 +140,9 @@ def _loss_and_grad(problem: Problem, y):
     """Loss, its gradient in y, and the settled shape of every drape (N, 3)."""
 
     def loss(y):
-        drapes = problem.drapes(problem.bounded(y))
-        return problem.loss(problem.bounded(y), drapes), tuple(d.positions for d in drapes)
+        x = problem.bounded(y)
+        drapes = problem.drapes(x)
+        return problem.loss(x, drapes), tuple(d.positions for d in drapes)
 
     (value, shapes), grad = jax.value_and_grad(loss, has_aux=True)(y)
     return value, grad, shapes
