@@ -158,7 +158,7 @@ def _follow(problem: Problem, shapes) -> Problem:
     return eqx.tree_at(lambda p: p.terms, problem, terms)
 
 
-def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callable):
+def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callable, follow_gain: float = 0.0):
     """`jax.scipy.optimize.minimize` (BFGS) with the loss and its gradient computed by one
     compiled function called from the optimiser's loop (a host callback). Returns the
     result and the problem as it ended (see below).
@@ -173,14 +173,16 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
     path crosses fold bifurcations, and which pattern it settles into becomes chaotic in
     the parameters (losses differing ×6 between fabrics 1e-9 apart were seen): the line
     search then fails again and again. From a nearby equilibrium the drape, and the
-    loss, change smoothly, and the solves take fewer steps."""
+    loss, change smoothly, and the solves take fewer steps. The shape moves only for a
+    gain of more than `follow_gain` in the loss: near the optimum, moving it for round-off
+    changes the loss under the line search, which then fails."""
     current = [problem, np.inf]
 
     def host(y):
         value, grad, shapes = _loss_and_grad(current[0], jnp.asarray(y))
         value = float(value)
         on_evaluation(np.asarray(y), value)
-        if value < min(current[1], 1e12):
+        if value < min(current[1] - follow_gain, 1e12):
             current[:] = [_follow(current[0], shapes), value]
         return np.asarray(value), np.asarray(grad)
 
@@ -521,7 +523,7 @@ def fit_joint(
                 problem = problem.around(x_start, RESTART_RADIUS)
             recorder.problem = problem
             try:
-                res, problem = _bfgs(problem, problem.unbounded(x_start), maxiter, gtol, recorder)
+                res, problem = _bfgs(problem, problem.unbounded(x_start), maxiter, gtol, recorder, negligible)
             except Exception:
                 logging.getLogger("jax._src.callback").disabled = False
                 if should_stop is not None and should_stop():
