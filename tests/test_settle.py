@@ -87,3 +87,21 @@ def test_non_convergence_raises_and_reports():
         lab.cantilever(fabric, max_steps=1).positions.block_until_ready()
     drape = lab.cantilever(fabric, max_steps=1, throw=False)
     assert not bool(drape.converged)
+
+
+@pytest.mark.slow
+def test_cusick_solves_do_not_hang_on_one_core():
+    """Two Cusick solves at different resolutions in a process pinned to one core: with
+    JAX's CPU async dispatch on, the second one hung in a banded-solve callback in 2 of 3
+    runs (jax-ml/jax#25861); clothjax turns async dispatch off when it is imported."""
+    import subprocess
+    import sys
+
+    script = (
+        "import os; os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})\n"
+        "import clothjax as cj; from clothjax import lab\n"
+        "f = cj.named_fabrics()['cotton']\n"
+        "for _ in range(2): lab.cusick(f, resolution=lab.CUSICK_PATTERN_SPACING)\n"
+        "for seed in range(2): lab.cusick(f, seed=seed)\n"
+    )
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=240)
