@@ -83,7 +83,9 @@ def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str 
     v = np.linspace(0.0, width, max(1, round(width / h)) + 1)
     cloth = mesh.grid(u, v, GRAINS[direction])
     held = cloth.uv[:, 0] <= 1e-9 * h_u
-    return cloth, Scene.build(cloth, held=held)
+    # concrete even when first called under jit: the cache must never hold tracers
+    with jax.ensure_compile_time_eval():
+        return cloth, Scene.build(cloth, held=held)
 
 
 @functools.partial(jax.jit, static_argnames=("n", "continuation", "newton"))
@@ -205,8 +207,9 @@ def cusick_scene(specimen_diameter: float = 0.30, support_diameter: float = 0.18
     # and outside its rim: the clamped cloth just touches the support, and the support
     # only pushes cloth that folds back under it.
     margin = CONTACT_MARGIN
-    support = SupportDisc(Rs - margin, top=-margin, rim=1e-3)
-    return cloth, Scene.build(cloth, held=held, colliders=(support,), contact_margin=margin)
+    with jax.ensure_compile_time_eval():  # see cantilever_scene
+        support = SupportDisc(Rs - margin, top=-margin, rim=1e-3)
+        return cloth, Scene.build(cloth, held=held, colliders=(support,), contact_margin=margin)
 
 
 def cusick_start(cloth: mesh.Cloth, specimen_radius: float, support_radius: float, seed: int,

@@ -80,3 +80,10 @@ def test_measures_and_heavy_elastica_helper():
     assert abs(angle - 41.5) < 0.2
     batch = jax.vmap(lab.heavy_elastica)(jnp.array([1.0, 8.0]))
     assert batch.shape == (2, 49, 2)
+
+
+def test_lab_scenes_work_under_jit_on_a_cold_cache(cotton):
+    # a geometry no other test builds: its scene is first built while jit traces
+    tip = lambda f: lab.tip_drop(lab.cantilever(f, length=0.0731, resolution=0.01))
+    jitted = jax.jit(tip)(cotton)
+    np.testing.assert_allclose(float(jitted), float(tip(cotton)), rtol=1e-9)
