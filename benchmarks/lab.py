@@ -1,18 +1,28 @@
-"""Speed and accuracy of the lab scenes, as JSON (one object per line).
+"""Speed, memory and accuracy of the lab scenes, as JSON (one object per line).
 
-    python benchmarks/lab.py                 # cantilever + Cusick settle and gradient, elastica errors
+    python benchmarks/lab.py                 # everything below but the slow items
+    python benchmarks/lab.py --big           # also a vmapped batch of 64 Cusick drapes (slow)
     python benchmarks/lab.py --refinement    # also Cusick at 2x finer resolution (slow)
+    python benchmarks/lab.py --only batch-cusick:8   # one item
+
+Items: cantilever and Cusick settle and gradient; chord-angle errors against the heavy
+elastica; vmapped batches of 1, 8 and 64 fabrics (cantilever; Cusick 1 and 8, 64 with
+--big) with their per-fabric time and throughput relative to one fabric at a time; a full
+fit (a warp strip scan, free bend, from a 2.5x wrong start). Each item runs in its own
+process, so its `peak_rss_mb` is its own peak resident memory (including JAX and its
+compiled code).
 
 Times are wall-clock seconds on this machine after compilation (median of --repeat runs);
-compile times are reported separately (first call minus a warm call).
+compile times are reported separately (first call minus a warm call). The fit's time
+includes compilation, as a user's first fit does.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import resource
 import statistics
+import subprocess
+import sys
 import time
 
 import jax
@@ -21,6 +31,8 @@ import numpy as np
 
 import clothjax as cj
 from clothjax import lab
+
+from _common import emit, peak_rss_mb
 
 
 def timed(fn, repeat):
@@ -34,14 +46,6 @@ def timed(fn, repeat):
         runs.append(time.perf_counter() - t0)
     warm = statistics.median(runs)
     return out, warm, max(first - warm, 0.0)
-
-
-def peak_rss_mb():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def emit(record):
-    print(json.dumps(record), flush=True)
 
 
 def cantilever(repeat):
@@ -86,26 +90,98 @@ def cusick(repeat, resolution=None, seeds=(0,), fabric_name="cotton", gradient=T
         emit(record)
 
 
+def fabric_batch(base: cj.Fabric, size: int) -> cj.Fabric:
+    """`size` fabrics whose bending rigidities span ×0.7 … ×1.4 of `base`'s."""
+    factors = np.geomspace(0.7, 1.4, size) if size > 1 else np.ones(1)
+    return cj.Fabric.stack([base.replace(bend=base.bend * f) for f in factors])
+
+
+def batch(scene: str, size: int, repeat: int):
+    """A vmapped batch of `size` fabrics, against the same fabrics one at a time."""
+    if scene == "cantilever":
+        base = cj.Fabric(density=0.2, stretch=5000.0, shear=50.0, bend=1.6e-5)
+        one = lambda f: lab.cantilever(f).positions
+    else:
+        base = cj.named_fabrics()["cotton"]
+        one = lambda f: lab.cusick(f).positions
+    fabrics = fabric_batch(base, size)
+    many = jax.jit(jax.vmap(one))
+    _, batch_s, compile_s = timed(lambda: many(fabrics), repeat)
+    singles = [jax.tree.map(lambda a: a[i], fabrics) for i in range(size)]
+    _, loop_s, _ = timed(lambda: [one(f) for f in singles], max(1, repeat // 2))
+    emit({"scene": f"batch-{scene}", "batch": size, "batch_s": batch_s, "per_fabric_s": batch_s / size,
+          "one_at_a_time_s": loop_s, "throughput_vs_one_at_a_time": loop_s / batch_s,
+          "compile_s": compile_s, "peak_rss_mb": peak_rss_mb()})
+
+
+def fit_cantilever():
+    """A full fit as a user runs it: a warp strip scan, free bend, from a 2.5× wrong start."""
+    import fitting
+    from fitting.examples import strip_scan
+
+    cotton = cj.named_fabrics()["cotton"]
+    scan = strip_scan(lab.cantilever(cotton, direction="warp"), np.random.default_rng(0), outliers=0)
+    t0 = time.perf_counter()
+    result = fitting.fit("cantilever", scan, fabric=cotton.replace(bend=cotton.bend * 2.5), free=("bend",))
+    emit({"scene": "fit-cantilever", "free": ["bend"], "seconds_incl_compile": time.perf_counter() - t0,
+          "n_evals": result.n_evals, "converged": bool(result.converged),
+          "bend_relative_error": float(result.values["bend"][0] / cotton.bend[0] - 1),
+          "peak_rss_mb": peak_rss_mb()})
+
+
+def refinement():
+    for seed in (0,):
+        coarse = lab.cusick(cj.named_fabrics()["cotton"], seed=seed)
+        fine = lab.cusick(cj.named_fabrics()["cotton"], resolution=lab.CUSICK_SPACING / 2, seed=seed,
+                          max_steps=2000)
+        emit({"scene": "cusick-refinement", "seed": seed,
+              "resolutions_m": [lab.CUSICK_SPACING, lab.CUSICK_SPACING / 2],
+              "drape_coefficient": [float(lab.drape_coefficient(coarse)), float(lab.drape_coefficient(fine))],
+              "node_count": [lab.node_count(coarse), lab.node_count(fine)],
+              "dc_difference": abs(float(lab.drape_coefficient(fine) - lab.drape_coefficient(coarse))),
+              "peak_rss_mb": peak_rss_mb()})
+
+
+def run_item(item: str, args) -> None:
+    name, _, size = item.partition(":")
+    if name == "cantilever":
+        cantilever(args.repeat)
+    elif name == "elastica":
+        elastica()
+    elif name == "cusick":
+        cusick(args.repeat, seeds=tuple(int(s) for s in args.seeds.split(",")))
+    elif name in ("batch-cantilever", "batch-cusick"):
+        batch(name.removeprefix("batch-"), int(size or 1), args.repeat)
+    elif name == "fit-cantilever":
+        fit_cantilever()
+    elif name == "refinement":
+        refinement()
+    else:
+        sys.exit(f"lab.py: unknown item {item!r}")
+
+
 def main():
-    p = argparse.ArgumentParser(description=__doc__)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--refinement", action="store_true", help="Cusick at default and 2x finer resolution")
+    p.add_argument("--big", action="store_true", help="also a vmapped batch of 64 Cusick drapes")
+    p.add_argument("--refinement", action="store_true", help="also Cusick at 2x finer resolution")
     p.add_argument("--seeds", default="0", help="Cusick seeds, comma separated")
+    p.add_argument("--only", metavar="ITEM", help="run one item in this process (e.g. cusick, batch-cusick:8)")
     args = p.parse_args()
-    seeds = tuple(int(s) for s in args.seeds.split(","))
-    cantilever(args.repeat)
-    elastica()
-    cusick(args.repeat, seeds=seeds)
-    if args.refinement:
-        for seed in seeds:
-            coarse = lab.cusick(cj.named_fabrics()["cotton"], seed=seed)
-            fine = lab.cusick(cj.named_fabrics()["cotton"], resolution=lab.CUSICK_SPACING / 2, seed=seed,
-                              max_steps=2000)
-            emit({"scene": "cusick-refinement", "seed": seed,
-                  "resolutions_m": [lab.CUSICK_SPACING, lab.CUSICK_SPACING / 2],
-                  "drape_coefficient": [float(lab.drape_coefficient(coarse)), float(lab.drape_coefficient(fine))],
-                  "node_count": [lab.node_count(coarse), lab.node_count(fine)],
-                  "dc_difference": abs(float(lab.drape_coefficient(fine) - lab.drape_coefficient(coarse)))})
+    if args.only:
+        run_item(args.only, args)
+        return
+    items = ["cantilever", "elastica", "cusick", "batch-cantilever:1", "batch-cantilever:8",
+             "batch-cantilever:64", "batch-cusick:1", "batch-cusick:8", "fit-cantilever"]
+    items += ["batch-cusick:64"] if args.big else []
+    items += ["refinement"] if args.refinement else []
+    failed = []
+    for item in items:
+        command = [sys.executable, __file__, "--only", item, "--repeat", str(args.repeat), "--seeds", args.seeds]
+        if subprocess.run(command).returncode != 0:
+            failed.append(item)
+    if failed:
+        sys.exit(f"lab.py: failed: {', '.join(failed)}")
 
 
 if __name__ == "__main__":

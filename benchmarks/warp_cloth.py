@@ -21,27 +21,14 @@ kernels that write one state array per substep, so that the tape is valid).
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import resource
 import sys
 import time
 
 
-def _pin_cores(argv) -> int:
-    """Restrict this process to `--cores N` CPUs (default 1) before JAX starts its thread
-    pool, which sizes itself from the affinity mask. Warp's CPU kernels run on one thread;
-    JAX's CPU runtime runs the independent kernels of a step on several, which for a cloth
-    step's many small kernels costs more than it gains (128²: 109 ms/frame on 2 cores,
-    49 ms on one, measured here)."""
-    n = int(argv[argv.index("--cores") + 1]) if "--cores" in argv else 1
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:max(n, 1)]))
-    return n
-
+from _common import emit, peak_rss_mb, pin_cores  # noqa: E402
 
 if __name__ == "__main__":
-    _pin_cores(sys.argv)
+    pin_cores(sys.argv)
 
 import equinox as eqx
 import jax
@@ -245,10 +232,6 @@ def _warp_tape_ms_per_frame(wp, bw, cloth, frames: int) -> float:
     return 1e3 * run_once() / frames
 
 
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dim", type=int, default=64)
@@ -268,7 +251,7 @@ def main(argv=None):
         record = {"dim": args.dim, "frames": args.frames, "cores": args.cores,
                   **run_batch(args.dim, args.frames, args.batch),
                   "peak_rss_mb": peak_rss_mb()}
-        print(json.dumps(record) if args.json else record, flush=True)
+        emit(record, args.json)
         return
     ours = run_clothjax(args.dim, args.frames, args.grad)
     record = {"dim": args.dim, "frames": args.frames, "cores": args.cores,
@@ -286,11 +269,7 @@ def main(argv=None):
             record["ratio_grad"] = ours["grad_ms_per_frame"] / warp["grad_ms_per_frame"]
     if args.grad:
         record["grad_over_forward"] = ours["grad_ms_per_frame"] / ours["ms_per_frame"]
-    if args.json:
-        print(json.dumps(record), flush=True)
-    else:
-        for k, v in record.items():
-            print(f"{k:28} {v:.4g}" if isinstance(v, float) else f"{k:28} {v}")
+    emit(record, args.json)
 
 
 if __name__ == "__main__":
