@@ -115,7 +115,7 @@ def mujoco_settle(model, data, free, bodies, start, rest, damping: float, max_ti
     mujoco.mj_forward(model, data)
     decay = 1.0 / (1.0 + damping * model.opt.timestep)
     max_steps = int(max_time / model.opt.timestep)
-    t0 = time.perf_counter()
+    t0, step, speed = time.perf_counter(), 0, 0.0
     for step in range(1, max_steps + 1):
         mujoco.mj_step(model, data)
         data.qvel *= decay
@@ -125,7 +125,7 @@ def mujoco_settle(model, data, free, bodies, start, rest, damping: float, max_ti
         if speed < tol:
             break
     seconds = time.perf_counter() - t0
-    return data.flexvert_xpos.copy(), step, seconds, speed < tol
+    return data.flexvert_xpos.copy(), step, seconds, step > 0 and speed < tol
 
 
 def remaining_move(model, data, damping: float, steps: int = 300) -> float:
