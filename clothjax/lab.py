@@ -209,7 +209,10 @@ def cusick_scene(specimen_diameter: float = 0.30, support_diameter: float = 0.18
     margin = CONTACT_MARGIN
     with jax.ensure_compile_time_eval():  # see cantilever_scene
         support = SupportDisc(Rs - margin, top=-margin, rim=1e-3)
-        return cloth, Scene.build(cloth, held=held, colliders=(support,), contact_margin=margin)
+        # every rotation of the disc mesh shares the banded layout of the unturned one:
+        # fits that simulate several seeds compile the solve once
+        return cloth, Scene.build(cloth, held=held, colliders=(support,), contact_margin=margin,
+                                  ordering_angle=rotation)
 
 
 def cusick_start(cloth: mesh.Cloth, specimen_radius: float, support_radius: float, seed: int,

@@ -9,6 +9,8 @@ Scene serves a whole batch of fabrics.
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -76,6 +78,7 @@ class Scene(eqx.Module):
         contact_margin: float = 5e-4,
         membrane: bool = True,
         area: ArrayLike | None = None,
+        ordering_angle: float = 0.0,
     ) -> "Scene":
         """Build a scene from a flat pattern.
 
@@ -92,6 +95,10 @@ class Scene(eqx.Module):
                 unused) and `springs` alone hold it together.
             area: (N,) lumped area per particle, m² (default: from the triangles); the
                 particle masses are fabric.density × area.
+            ordering_angle: the pattern's turn (rad) relative to a reference copy of its
+                mesh. The unknowns are ordered for the banded solver in the pattern turned
+                back by it, so turned copies of one mesh get the same banded layout and reuse
+                each other's compiled solvers (the layout's bandwidth is static).
         """
         n_all = cloth.n_particles
         if positions is None:
@@ -127,7 +134,9 @@ class Scene(eqx.Module):
         pairs = np.concatenate([_element_pairs(ix) for ix in index_sets])
         pairs = local[pairs]
         pairs = pairs[(pairs >= 0).all(1) & (pairs[:, 0] != pairs[:, 1])]
-        order, width = band_ordering(len(free), pairs, cloth.uv[free])
+        c, s_ = math.cos(ordering_angle), math.sin(ordering_angle)
+        reference_uv = cloth.uv[free] @ np.array([[c, -s_], [s_, c]])  # turned back by the angle
+        order, width = band_ordering(len(free), pairs, reference_uv)
         free = free[order]
         position_of = -np.ones(n_all, np.int64)
         position_of[free] = np.arange(len(free))

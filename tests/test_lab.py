@@ -87,3 +87,13 @@ def test_lab_scenes_work_under_jit_on_a_cold_cache(cotton):
     tip = lambda f: lab.tip_drop(lab.cantilever(f, length=0.0731, resolution=0.01))
     jitted = jax.jit(tip)(cotton)
     np.testing.assert_allclose(float(jitted), float(tip(cotton)), rtol=1e-9)
+
+
+def test_turned_cusick_meshes_share_one_banded_layout():
+    # the layout is static: equal layouts let fits over several seeds reuse one compiled solve
+    layouts = set()
+    for seed in (0, 1, 3, 1002):
+        rotation = float(np.random.default_rng([seed, 1]).uniform(0, 2 * np.pi))
+        _, scene = lab.cusick_scene(0.30, 0.18, None, rotation)
+        layouts.add(scene.layout)
+    assert len(layouts) == 1
