@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import os
 import resource
+import statistics
+import time
 
 
 def pin_cores(argv, default: int = 1) -> int:
@@ -22,6 +24,23 @@ def pin_cores(argv, default: int = 1) -> int:
 def peak_rss_mb() -> float:
     """Peak resident memory of this process so far, MB."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def timed(fn, repeat: int):
+    """Run `fn()` once (compiling) and `repeat` more times: (output, median warm seconds,
+    compile seconds = first call minus a warm one)."""
+    import jax  # not at import time: `pin_cores` must run before JAX starts
+
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        runs.append(time.perf_counter() - t0)
+    warm = statistics.median(runs)
+    return out, warm, max(first - warm, 0.0)
 
 
 def emit(record: dict, as_json: bool = True) -> None:

@@ -20,7 +20,6 @@ includes compilation, as a user's first fit does.
 from __future__ import annotations
 
 import argparse
-import statistics
 import subprocess
 import sys
 import time
@@ -32,20 +31,7 @@ import numpy as np
 import clothjax as cj
 from clothjax import lab
 
-from _common import emit, peak_rss_mb
-
-
-def timed(fn, repeat):
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    warm = statistics.median(runs)
-    return out, warm, max(first - warm, 0.0)
+from _common import emit, peak_rss_mb, timed
 
 
 def cantilever(repeat):

@@ -36,11 +36,10 @@ one fold pattern.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 
-from _common import emit, peak_rss_mb, pin_cores
+from _common import emit, peak_rss_mb, pin_cores, timed
 
 if __name__ == "__main__":
     pin_cores(sys.argv)
@@ -141,16 +140,6 @@ def remaining_move(model, data, damping: float, steps: int = 300) -> float:
     return float(np.max(np.linalg.norm(data.flexvert_xpos - before, axis=1)))
 
 
-def timed(fn, repeat: int):
-    jax.block_until_ready(fn())  # compiles
-    runs, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    return out, statistics.median(runs)
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--density", type=float, default=0.2, help="kg/m² (default 0.2)")
@@ -175,9 +164,9 @@ def main(argv=None):
 
     fabric = cj.Fabric(density=args.density, stretch=args.stretch, shear=args.stretch / 2, bend=args.bend)
     cloth, scene = cusick_geometry(args.seed)
-    drape, settle_s = timed(lambda: lab.cusick(fabric, seed=args.seed), args.repeat)
+    drape, settle_s, _ = timed(lambda: lab.cusick(fabric, seed=args.seed), args.repeat)
     grad = jax.grad(lambda b: lab.drape_coefficient(lab.cusick(fabric.replace(bend=b), seed=args.seed)))
-    _, grad_s = timed(lambda: grad(fabric.bend), args.repeat)
+    _, grad_s, _ = timed(lambda: grad(fabric.bend), args.repeat)
 
     model, data, free, bodies, compile_s = mujoco_model(cloth, scene, fabric, args.timestep)
     start = lab.cusick_start(cloth, SPECIMEN / 2, SUPPORT / 2, args.seed)

@@ -134,8 +134,8 @@ class Scene(eqx.Module):
         pairs = np.concatenate([_element_pairs(ix) for ix in index_sets])
         pairs = local[pairs]
         pairs = pairs[(pairs >= 0).all(1) & (pairs[:, 0] != pairs[:, 1])]
-        c, s_ = math.cos(ordering_angle), math.sin(ordering_angle)
-        reference_uv = cloth.uv[free] @ np.array([[c, -s_], [s_, c]])  # turned back by the angle
+        cos, sin = math.cos(ordering_angle), math.sin(ordering_angle)
+        reference_uv = cloth.uv[free] @ np.array([[cos, -sin], [sin, cos]])  # turned back by the angle
         order, width = band_ordering(len(free), pairs, reference_uv)
         free = free[order]
         position_of = -np.ones(n_all, np.int64)
@@ -155,8 +155,8 @@ class Scene(eqx.Module):
             edges = cloth.edges()
             edge_rest = np.linalg.norm(cloth.uv[edges[:, 1]] - cloth.uv[edges[:, 0]], axis=1)
         else:  # a spring net's strain limit applies to its springs
-            pairs = springs.pairs()
-            edges, edge_rest = np.asarray(pairs.index), np.asarray(pairs.rest)
+            net = springs.pairs()
+            edges, edge_rest = np.asarray(net.index), np.asarray(net.rest)
         return cls(
             positions=jnp.asarray(positions),
             free=jnp.asarray(free, dtype=jnp.int32),

@@ -110,6 +110,11 @@ class Problem(eqx.Module):
     def size(self) -> int:
         return self.params.size
 
+    def term_rows(self) -> list[slice]:
+        """Where each term's residuals sit in `residuals` (M,)."""
+        ends = np.cumsum([t.size for t in self.terms])
+        return [slice(int(e - t.size), int(e)) for e, t in zip(ends, self.terms)]
+
     def drapes(self, x) -> tuple[Drape, ...]:
         fabric = self.params.fabric(x)
         return tuple(t.drape(fabric) for t in self.terms)
@@ -366,13 +371,14 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: i
     xs = jnp.asarray(np.concatenate([x + steps, x - steps]))
     rs = np.stack([np.asarray(_residuals(problem, xi)) for xi in xs])
     J = (rs[:P] - rs[P:]).T / (2 * FD_STEP)  # (M, P)
-    sizes = [t.size for t in problem.terms]
     # residuals are in units of the stated noise: a term is trusted to its stated noise at
     # best (which, for a Cusick shadow, includes the spread between repeats of the test),
     # less if it fits worse
-    weight = np.concatenate([
-        np.full(m, 1.0 / np.sqrt(max(np.sum(rt**2) / max(m * (1 - P / r.size), 1.0), 1.0)))
-        for m, rt in zip(sizes, np.split(r, np.cumsum(sizes)[:-1]))])
+    def term_weight(rt):
+        m = len(rt)
+        return np.full(m, 1.0 / np.sqrt(max(np.sum(rt**2) / max(m * (1 - P / r.size), 1.0), 1.0)))
+
+    weight = np.concatenate([term_weight(r[rows]) for rows in problem.term_rows()])
     J = J * weight[:, None]
     # columns scaled to unit norm, so that the conditioning test compares like with like;
     # directions the data do not constrain get infinite variance (a pseudo-inverse would
@@ -411,13 +417,11 @@ def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarr
     if repeats < 1:
         return out, 0
     fabric = problem.params.fabric(jnp.asarray(x))
-    offsets = np.cumsum([0] + [t.size for t in problem.terms])
-    for i, term in enumerate(problem.terms):
+    for term, rows in zip(problem.terms, problem.term_rows()):
         if term.start is None:
             continue
         kwargs = dict(term.kwargs)
         seed = int(kwargs.pop("seed", 0))
-        rows = slice(offsets[i], offsets[i + 1])
         steps = [np.zeros(P)]
         for k in range(1, repeats + 1):
             # seeds far from the ones the noise estimate and the measurement used
@@ -593,11 +597,8 @@ def fit_joint(
             warnings.warn(f"{name} is not identifiable from these data (relative uncertainty "
                           f"{sd_x[free.index(name)]:.0%}): fix it, or add a measurement that depends on it",
                           IdentifiabilityWarning, stacklevel=2)
-    rms, k = [], 0
-    for t in problem.terms:
-        sq = np.asarray(r[k:k + t.size]) * t.noise
-        rms.append(float(np.sqrt(np.mean(sq**2))))
-        k += t.size
+    rms = [float(np.sqrt(np.mean((np.asarray(r[rows]) * t.noise) ** 2)))
+           for t, rows in zip(problem.terms, problem.term_rows())]
     result = FitResult(
         fabric=fitted, free=free, values=values, stderr=stderr, correlation=corr, identifiable=identifiable,
         loss=float(0.5 * np.mean(r**2)) if settled else float("nan"), rms_m=rms, history=recorder.history,
