@@ -66,6 +66,13 @@ def _drape(scene: Scene, cloth: mesh.Cloth, fabric: Fabric, eq, kind: str, geome
     )
 
 
+def _start(scene: Scene, start) -> Array:
+    x0 = jnp.asarray(start, dtype=scene.positions.dtype)
+    if x0.shape != scene.positions.shape:
+        raise ValueError(f"start must have shape {scene.positions.shape} (this mesh), got {x0.shape}")
+    return x0
+
+
 # ------------------------------------------------------------------------------ cantilever
 @functools.lru_cache(maxsize=64)
 def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str = "warp",
@@ -144,8 +151,8 @@ def cantilever_start(cloth: mesh.Cloth, fabric: Fabric, length: float, grain_ang
 
 
 def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direction: str = "warp",
-               resolution: float | None = None, *, rtol: float = 1e-9, max_steps: int = 400,
-               throw: bool = True, progress=None) -> Drape:
+               resolution: float | None = None, *, start: Array | None = None, rtol: float = 1e-9,
+               max_steps: int = 400, throw: bool = True, progress=None) -> Drape:
     """A fabric strip clamped at one end and hanging under its own weight.
 
     Args:
@@ -154,10 +161,12 @@ def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direc
         width: strip width, m.
         direction: grain along the strip: "warp", "weft" or "bias" (45°).
         resolution: particle spacing, m (default 5 mm).
+        start: optional (N, 3) start shape on this mesh (default: the heavy elastica of
+            the fabric's bending rigidity along the strip, `cantilever_start`).
         rtol, max_steps, throw, progress: passed to `settle`.
     """
     cloth, scene = cantilever_scene(length, width, direction, resolution)
-    x0 = cantilever_start(cloth, fabric, float(length), GRAINS[direction])
+    x0 = cantilever_start(cloth, fabric, float(length), GRAINS[direction]) if start is None else _start(scene, start)
     eq = settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
     geometry = {"length": float(length), "width": float(width), "grain_angle": GRAINS[direction]}
     return _drape(scene, cloth, fabric, eq, "cantilever", geometry)
@@ -268,9 +277,7 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
     cloth, scene = cusick_scene(specimen_diameter, support_diameter, resolution, rotation)
     spacing = CUSICK_SPACING if resolution is None else float(resolution)
     if start is not None:
-        x0 = jnp.asarray(start, dtype=scene.positions.dtype)
-        if x0.shape != scene.positions.shape:
-            raise ValueError(f"start must have shape {scene.positions.shape} (this mesh), got {x0.shape}")
+        x0 = _start(scene, start)
     elif spacing < CUSICK_PATTERN_SPACING:
         # The folds form on a coarse pattern mesh and the fine mesh starts from that drape,
         # so a seed gives the same fold pattern at every resolution (and the fine solve

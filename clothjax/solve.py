@@ -222,6 +222,8 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
         )
 
     done0 = jnp.max(jnp.abs(g0)) <= atol
+    if max_steps == 0:  # only check q0: a small program (see `settle`)
+        return q0, jnp.asarray(0), jnp.max(jnp.abs(g0)), done0
     q, e, g, mu, step, done = lax.while_loop(cond, body, (q0, e0, g0, mu0, jnp.asarray(0), done0))
     return q, step, jnp.max(jnp.abs(g)), done
 
@@ -290,7 +292,9 @@ def settle(
             minimum reached is the one downhill of x0: break symmetries here.
         rtol: stop when every free particle's net force is below rtol × the weight of an
             average particle.
-        max_steps: Newton steps at most.
+        max_steps: Newton steps at most. 0 takes x0 as the equilibrium and only checks its
+            residual: the implicit gradient of a drape settled earlier (e.g. by another
+            call), from a program much smaller (quicker to compile) than the solver's.
         throw: raise if the solve did not converge or produced NaN (like diffrax's `throw`).
         progress: optional callback(step, residual_N, energy_J, damping) per Newton step.
 

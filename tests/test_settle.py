@@ -74,6 +74,20 @@ def test_gradient_matches_central_differences(name):
     assert abs(float(fd)) > 1e-6  # a real sensitivity, not a zero matched to a zero
 
 
+def test_gradient_of_a_drape_settled_earlier():
+    # max_steps=0 takes the start as the equilibrium: the same implicit gradient as the
+    # full solve, and an unsettled start is reported as such
+    fabric = strip_fabric(8.0)
+    settled = lab.cantilever(fabric).positions
+    drop = lambda f, **kw: lab.tip_drop(lab.cantilever(f, **kw))
+    full = jax.grad(lambda b: drop(fabric.replace(bend=b)))(fabric.bend)
+    again = jax.grad(lambda b: drop(fabric.replace(bend=b), start=settled, max_steps=0))(fabric.bend)
+    np.testing.assert_allclose(again, full, rtol=1e-6)
+    assert abs(float(full[0])) > 0
+    unsettled = lab.cantilever(fabric, start=lab.cantilever(strip_fabric(2.0)).positions, max_steps=0, throw=False)
+    assert not bool(unsettled.converged) and int(unsettled.steps) == 0
+
+
 def test_vmap_batch_equals_loop():
     fabrics = [strip_fabric(g) for g in (2.0, 8.0, 20.0)]
     batched = jax.vmap(lambda f: lab.cantilever(f).positions)(cj.Fabric.stack(fabrics))
