@@ -25,6 +25,8 @@ about) as not identifiable from the data.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import itertools
 import logging
 import os
 import time
@@ -124,54 +126,113 @@ class Problem(eqx.Module):
         drapes = self.drapes(x) if drapes is None else drapes
         return jnp.concatenate([t.residuals(d) for t, d in zip(self.terms, drapes)])
 
-    def loss(self, x, drapes=None):
-        r = self.residuals(x, drapes)
-        ok = jnp.all(jnp.isfinite(r))
-        # a drape that did not settle is a failed step for the line search, not a NaN
-        value = 0.5 * jnp.mean(jnp.where(jnp.isfinite(r), r, 0.0) ** 2)
-        return jnp.where(ok, value, 1e12)
+    def evaluate(self, x) -> tuple[np.ndarray, float, np.ndarray, tuple]:
+        """Residuals (M,), the loss ½ mean r², its gradient in x (p,) and each term's settled
+        shape (N_t, 3), at log-factors x (p,).
+
+        A lab scene's drape is settled by `settle`'s own compiled solver, which every drape
+        of its mesh shares (strips cut along warp and weft, other Cusick seeds); then the
+        residuals and their implicit gradient come from a small compiled function per kind
+        of term (`_evaluate_term`), reused by every fit and by the uncertainty."""
+        x = np.asarray(x, dtype=float)
+        fabric = self.params.fabric(jnp.asarray(x))
+        r, grads, shapes = [], [], []
+        for t in self.terms:
+            drape = t.drape(fabric) if t.in_lab else None
+            if drape is not None and not bool(drape.converged):
+                r_t, g_t, shape = np.full(t.size, np.nan), 0.0, drape.positions
+            else:
+                r_t, g_t, shape = _evaluate_term(self.params, t, x, None if drape is None else drape.positions)
+            r.append(np.asarray(r_t))
+            grads.append(np.asarray(g_t))
+            shapes.append(shape)
+        r, shapes = np.concatenate(r), tuple(shapes)
+        if not np.all(np.isfinite(r)):
+            # a drape that did not settle is a failed step for the line search, not a NaN
+            return r, 1e12, np.zeros(self.size), shapes
+        return r, float(0.5 * np.mean(r**2)), sum(grads) / r.size, shapes
 
     def bounded(self, y):
         """x from the optimiser's y."""
         return self.center + self.radius * jnp.tanh(y / self.radius)
+
+    def bounded_slope(self, y) -> np.ndarray:
+        """dx/dy (p,), elementwise."""
+        return 1.0 - np.tanh(np.asarray(y) / float(self.radius)) ** 2
 
     def unbounded(self, x):
         c, r = np.asarray(self.center), float(self.radius)
         return jnp.asarray(r * np.arctanh(np.clip((np.asarray(x) - c) / r, -0.999, 0.999)))
 
 
-@eqx.filter_jit
-def _loss_and_grad(problem: Problem, y):
-    """Loss, its gradient in y, and the settled shape of every drape (N, 3)."""
+def _term_evaluation(params: Parameters, term: Term, x, settled):
+    """One term at log-factors x (p,): its residuals (M_t,) (NaN where its drape did not
+    settle), the gradient of ½ Σ r² in x (p,), and the settled shape (N, 3). `settled`:
+    the drape's equilibrium (N, 3), solved and found converged by `Term.drape`, or None to
+    solve here."""
 
-    def loss(y):
-        x = problem.bounded(y)
-        drapes = problem.drapes(x)
-        return problem.loss(x, drapes), tuple(d.positions for d in drapes)
+    def half_squares(x):
+        drape = term.drape(params.fabric(x), settled)
+        if settled is not None:
+            # the solve judged convergence; a second test in another program could differ
+            # in the last bit of a residual right at the tolerance
+            drape = eqx.tree_at(lambda d: d.converged, drape, jnp.asarray(True))
+        r = term.residuals(drape)
+        return 0.5 * jnp.sum(jnp.where(jnp.isfinite(r), r, 0.0) ** 2), (r, drape.positions)
 
-    (value, shapes), grad = jax.value_and_grad(loss, has_aux=True)(y)
-    return value, grad, shapes
+    (_, (r, shape)), grad = jax.value_and_grad(half_squares, has_aux=True)(x)
+    return r, grad, shape
+
+
+_evaluate_term = eqx.filter_jit(_term_evaluation)
 
 
 def _follow(problem: Problem, shapes) -> Problem:
     """The problem with its Cusick drapes continuing from `shapes` (the same folds, settled
     at a nearby fabric)."""
-    # through the host: a compiled function's output is committed to its device, and jit
-    # compiles anew (26 s here) for an argument whose placement changed
-    terms = tuple(t if t.start is None else eqx.tree_at(lambda t: t.start, t, jnp.asarray(np.asarray(s)))
+    terms = tuple(t if t.start is None else eqx.tree_at(lambda t: t.start, t, np.asarray(s))
                   for t, s in zip(problem.terms, shapes))
     return eqx.tree_at(lambda p: p.terms, problem, terms)
 
 
+_EVALUATORS: dict[int, Callable] = {}
+"""The loss evaluators of the optimisations running now, by token: the compiled optimiser
+calls back into the one its token names, so it compiles once for every fit."""
+_tokens = itertools.count()
+
+
+def _evaluate_by_token(token, y):
+    return _EVALUATORS[int(token)](y)
+
+
+@functools.partial(jax.jit, static_argnames=("maxiter", "gtol"))
+def _minimize_bfgs(y0, token, maxiter: int, gtol: float):
+    """BFGS on the loss that `_EVALUATORS[token]` computes (value and gradient) on the host."""
+    shapes = (jax.ShapeDtypeStruct((), y0.dtype), jax.ShapeDtypeStruct(y0.shape, y0.dtype))
+
+    @jax.custom_vjp
+    def objective(y):
+        return jax.pure_callback(_evaluate_by_token, shapes, token, y)[0]
+
+    def objective_fwd(y):
+        return jax.pure_callback(_evaluate_by_token, shapes, token, y)
+
+    def objective_bwd(grad, cotangent):
+        return (cotangent * grad,)
+
+    objective.defvjp(objective_fwd, objective_bwd)
+    return jax.scipy.optimize.minimize(objective, y0, method="BFGS", options={"maxiter": maxiter, "gtol": gtol})
+
+
 def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callable, follow_gain: float = 0.0):
-    """`jax.scipy.optimize.minimize` (BFGS) with the loss and its gradient computed by one
-    compiled function called from the optimiser's loop (a host callback). Returns the
-    result and the problem as it ended (see below).
+    """`jax.scipy.optimize.minimize` (BFGS) with the loss and its gradient computed by
+    compiled functions called from the optimiser's loop (a host callback,
+    `Problem.evaluate`). Returns the result and the problem as it ended (see below).
 
     BFGS's line search traces the objective at several call sites; inlining a loss that
     settles drapes at each of them made the compiled optimiser several times larger than
-    the loss itself. This way the loss compiles once (and is reused by every fit of the
-    same problem structure) and the optimiser's loop is tiny.
+    the loss itself. This way the loss compiles once per kind of term (and is reused by
+    every fit) and the optimiser's loop is tiny.
 
     Cusick drapes continue from the settled shape of the best evaluation so far. Continued
     from a shape far from equilibrium (the folds formed at the start fabric), the Newton
@@ -182,38 +243,27 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
     gain of more than `follow_gain` in the loss: near the optimum, moving it for round-off
     changes the loss under the line search, which then fails."""
     current = [problem, np.inf]
+    # JAX sets the default device inside host callbacks, and jit keys its cache on it: every
+    # function called there and again afterwards (the uncertainty, the final drapes) would
+    # compile twice, 3–15 s each
+    outside = jax.config.jax_default_device
 
     def host(y):
-        value, grad, shapes = _loss_and_grad(current[0], jnp.asarray(y))
-        value = float(value)
+        problem = current[0]
+        with jax.default_device(outside):
+            _, value, grad, shapes = problem.evaluate(problem.bounded(jnp.asarray(y)))
         on_evaluation(np.asarray(y), value)
         if value < min(current[1] - follow_gain, 1e12):
-            current[:] = [_follow(current[0], shapes), value]
-        return np.asarray(value), np.asarray(grad)
+            current[:] = [_follow(problem, shapes), value]
+        return np.asarray(value), grad * problem.bounded_slope(y)
 
-    shapes = (jax.ShapeDtypeStruct((), y0.dtype), jax.ShapeDtypeStruct(y0.shape, y0.dtype))
-
-    @jax.custom_vjp
-    def objective(y):
-        return jax.pure_callback(host, shapes, y)[0]
-
-    def objective_fwd(y):
-        value, grad = jax.pure_callback(host, shapes, y)
-        return value, grad
-
-    def objective_bwd(grad, cotangent):
-        return (cotangent * grad,)
-
-    objective.defvjp(objective_fwd, objective_bwd)
-    res = jax.scipy.optimize.minimize(objective, jnp.asarray(y0), method="BFGS", options={"maxiter": maxiter, "gtol": gtol})
-    return jax.block_until_ready(res), current[0]
-
-
-@eqx.filter_jit
-def _residuals(problem: Problem, x):
-    # one drape at a time: cheaper to compile than a vmapped batch, and no slower here
-    # (the banded factorisations run one after the other either way)
-    return problem.residuals(x)
+    token = next(_tokens)
+    _EVALUATORS[token] = host
+    try:
+        res = jax.block_until_ready(_minimize_bfgs(jnp.asarray(y0), token, maxiter, gtol))
+    finally:
+        del _EVALUATORS[token]
+    return res, current[0]
 
 
 # ------------------------------------------------------------------------------ bookkeeping
@@ -368,8 +418,10 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: i
     would cause (`_fold_covariance`). Returns (cov, stderr of x, drapes simulated)."""
     P = problem.size
     steps = np.eye(P) * FD_STEP
-    xs = jnp.asarray(np.concatenate([x + steps, x - steps]))
-    rs = np.stack([np.asarray(_residuals(problem, xi)) for xi in xs])
+    xs = np.concatenate([x + steps, x - steps])
+    # one drape at a time, by the fit's own compiled functions (a vmapped batch would be
+    # a new compile, and no faster: the banded factorisations run one after the other)
+    rs = np.stack([problem.evaluate(xi)[0] for xi in xs])
     J = (rs[:P] - rs[P:]).T / (2 * FD_STEP)  # (M, P)
     # residuals are in units of the stated noise: a term is trusted to its stated noise at
     # best (which, for a Cusick shadow, includes the spread between repeats of the test),
@@ -566,8 +618,8 @@ def fit_joint(
 
     best, problem = best
     x = np.asarray(problem.bounded(best.x))
+    r = problem.evaluate(x)[0]
     drapes = problem.drapes(jnp.asarray(x))
-    r = np.asarray(problem.residuals(jnp.asarray(x), drapes))
     settled = all(bool(d.converged) for d in drapes) and np.all(np.isfinite(r))
     status = int(best.status)
     grad_inf = float(np.max(np.abs(np.asarray(best.jac)))) if best.jac is not None else np.inf

@@ -15,6 +15,7 @@ measurement noise, that the fit drives to zero:
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from collections.abc import Callable
 
@@ -49,12 +50,17 @@ def shadow_quantiles(radius: Float[Array, "... 360"]) -> Float[Array, "... 12"]:
     return r.reshape(*r.shape[:-1], QUANTILES, -1).mean(-1)
 
 
-def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None) -> Drape:
+def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, solved: bool = False) -> Drape:
     """The drape of `scene` for `fabric` (lab scenes do not throw: a fit handles failures).
-    `start`: a Cusick start shape to continue from (see `lab.cusick`)."""
+
+    `start`: for a lab scene, a start shape to continue from (see `lab.cusick`); with
+    `solved`, the equilibrium itself, settled earlier: the drape is then only checked
+    there, which gives its implicit gradient without the solver (`settle`'s max_steps=0)."""
     kw = dict(kwargs)
+    if solved:
+        kw["max_steps"] = 0
     if scene == "cantilever":
-        return lab.cantilever(fabric, throw=False, **kw)
+        return lab.cantilever(fabric, throw=False, start=start, **kw)
     if scene == "cusick":
         return lab.cusick(fabric, throw=False, start=start, **kw)
     return scene(fabric, **kw)
@@ -96,8 +102,17 @@ class Term(eqx.Module):
     def size(self) -> int:
         return int(self.data.shape[0])
 
-    def drape(self, fabric: Fabric) -> Drape:
-        return run_scene(self.scene, fabric, self.kwargs, self.start)
+    @property
+    def in_lab(self) -> bool:
+        """Whether the scene is one of `SCENES` (which can differentiate a drape settled earlier)."""
+        return isinstance(self.scene, str)
+
+    def drape(self, fabric: Fabric, settled: Float[Array, "N 3"] | None = None) -> Drape:
+        """The drape at `fabric`. `settled`: its equilibrium, solved earlier by `drape(fabric)`
+        (lab scenes only): not solved again, only differentiated (see `run_scene`)."""
+        if settled is None:
+            return run_scene(self.scene, fabric, self.kwargs, self.start)
+        return run_scene(self.scene, fabric, self.kwargs, settled, solved=True)
 
     def residuals(self, drape: Drape) -> Float[Array, " M"]:
         """Robust residuals (units of the noise) of `drape` against the measurement; NaN
@@ -125,11 +140,19 @@ def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape) -> float:
     return float(np.sqrt(np.mean(np.square(diffs)) / 2))
 
 
+def _check_cantilever(fabric: Fabric, kwargs: dict) -> None:
+    """Raise as `lab.cantilever(fabric, **kwargs)` would for unknown or invalid arguments."""
+    inspect.signature(lab.cantilever).bind(fabric, **kwargs)
+    geometry = inspect.signature(lab.cantilever_scene).parameters
+    lab.cantilever_scene(**{k: v for k, v in kwargs.items() if k in geometry})
+
+
 def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     """Build a Term from user input.
 
-    Runs the scene once at the start fabric (to check the target's units against the
-    drape, and for Cusick to have folds to continue from)."""
+    Runs a Cusick or custom scene once at the start fabric (for folds to continue from, and
+    to check the target's units against the drape); a cantilever's size and arguments are
+    checked without simulating it (the fit's first evaluation does that)."""
     if not (isinstance(scene, str) and scene in SCENES) and not callable(scene):
         raise ValueError(f"scene must be one of {', '.join(SCENES)} or a callable fabric -> Drape, got {scene!r}")
     kwargs = dict(kwargs)
@@ -138,7 +161,7 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
         raise ValueError(f"noise must be a positive distance in metres, got {noise}")
     target = load_target(target, pixel_size=kwargs.pop("pixel_size", None), center=kwargs.pop("center", None))
     items = tuple(sorted(kwargs.items()))
-    drape = run_scene(scene, start, items)
+    drape = _check_cantilever(start, kwargs) if scene == "cantilever" else run_scene(scene, start, items)
     continue_from = drape.positions if scene == "cusick" else None
     check_units(target, _scene_scale(scene, kwargs, drape),
                 what=f"the {scene} scene" if isinstance(scene, str) else "the scene")
