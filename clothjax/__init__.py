@@ -5,10 +5,12 @@ import jax
 # Static drapes balance stretch stiffnesses of ~10⁴ N/m against gravity forces of ~10⁻⁵ N
 # per particle: the membrane strains (~10⁻⁴) are only resolved in double precision.
 jax.config.update("jax_enable_x64", True)
-# The banded factorisations run on the host through `jax.pure_callback`. With CPU async
-# dispatch, a callback can wait for one of its own argument buffers while holding XLA's
-# only worker thread, and the solve hangs for good (seen here on one core, in 2 of 3 Cusick
-# runs; jax-ml/jax#25861). Synchronous dispatch costs nothing measurable for our jitted calls.
+# The banded factorisations run on the host through callbacks. With CPU async dispatch, a
+# `pure_callback` can wait for one of its own argument buffers while holding XLA's only
+# worker thread, and the solve hangs for good (seen here on one core, in 2 of 3 Cusick runs;
+# jax-ml/jax#25861). The solves now use `buffer_callback`, which does not copy its
+# arguments, and the fits' optimiser still calls back with `pure_callback`; synchronous
+# dispatch costs nothing measurable for our jitted calls, so it stays as the guard.
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 __version__ = "0.1.0"
