@@ -54,7 +54,9 @@ def point_to_surface(points: Float[Array, "M 3"], positions: Float[Array, "N 3"]
     """Distance from each measured point to the simulated surface, m, shape (M,).
 
     The nearest triangle is searched among the `CANDIDATES` with the nearest centroids
-    (not differentiated); the distance to it is differentiable in `positions`.
+    (not differentiated); the distance to it is differentiable in `positions`. Points are
+    searched `batch_size` at a time (all at once up to twice that), which bounds the memory
+    of the point-to-centroid distances.
     """
     tri = positions[faces]  # (F, 3, 3)
     centroids = lax.stop_gradient(tri.mean(1))
@@ -68,9 +70,12 @@ def point_to_surface(points: Float[Array, "M 3"], positions: Float[Array, "N 3"]
         return jnp.min(d2, axis=-1)
 
     m = points.shape[0]
-    pad = (-m) % batch_size
-    padded = jnp.concatenate([points, jnp.broadcast_to(points[:1], (pad, 3))]) if pad else points
-    d2 = lax.map(nearest, padded.reshape(-1, batch_size, 3)).reshape(-1)[:m]
+    if m <= 2 * batch_size:  # a loop of one or two batches costs more to compile than it saves
+        d2 = nearest(points)
+    else:
+        pad = (-m) % batch_size
+        padded = jnp.concatenate([points, jnp.broadcast_to(points[:1], (pad, 3))]) if pad else points
+        d2 = lax.map(nearest, padded.reshape(-1, batch_size, 3)).reshape(-1)[:m]
     # sqrt with a finite derivative at a point lying exactly on the surface
     return jnp.sqrt(d2 + 1e-24)
 

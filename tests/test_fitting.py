@@ -166,11 +166,12 @@ def test_target_in_millimetres_is_caught(cotton, strips):
 
 
 # ------------------------------------------------------------------------------ losses
-def test_point_to_surface_matches_trimesh(strips):
+@pytest.mark.parametrize("batch_size", [256, 8])  # one batch; a loop over batches
+def test_point_to_surface_matches_trimesh(strips, batch_size):
     d = strips["warp"]
     rng = np.random.default_rng(0)
     pts = np.asarray(d.positions)[rng.choice(d.positions.shape[0], 50)] + rng.normal(0, 2e-3, (50, 3))
-    ours = np.asarray(losses.point_to_surface(pts, d.positions, d.faces))
+    ours = np.asarray(losses.point_to_surface(pts, d.positions, d.faces, batch_size=batch_size))
     # reference: the nearest of a dense barycentric sampling of every triangle
     a, b = np.meshgrid(np.linspace(0, 1, 41), np.linspace(0, 1, 41))
     keep = a + b <= 1
