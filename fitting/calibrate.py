@@ -605,13 +605,18 @@ def fit_joint(
         if best is None or float(res[0].fun) < float(best[0].fun):
             best = res
     # Cusick folds: re-form them at the fitted fabric and refit, while that fits better
+    formed_at = x0  # where the folds of the terms were formed (by make_term)
     for _ in range(FOLD_ROUNDS if any(t.start is not None for t in problem.terms) else 0):
         x = np.asarray(best[1].bounded(best[0].x))
+        if np.max(np.abs(x - formed_at)) <= FD_STEP:
+            # the fit ended where the folds formed (the uncertainty's finite differences
+            # assume the same folds this far away too): forming them again gives them again
+            break
         fitted_now = params.fabric(jnp.asarray(x))
         refolded = [refold(t, fitted_now) for t in best[1].terms]
         if not any(changed for _, changed in refolded):
             break  # the same number of folds forms at the fitted fabric: nothing to refit
-        res = optimise(Problem(params, tuple(t for t, _ in refolded)), x)
+        res, formed_at = optimise(Problem(params, tuple(t for t, _ in refolded)), x), x
         if float(res[0].fun) >= float(best[0].fun) - negligible:
             break
         best = res
