@@ -23,9 +23,9 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jax.experimental.buffer_callback import buffer_callback
 import numpy as np
 import scipy.sparse as sp
+from jax.experimental.buffer_callback import buffer_callback
 from jaxtyping import Array, Float, Int
 from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
