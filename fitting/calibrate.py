@@ -623,6 +623,8 @@ def fit_joint(
 
     best, problem = best
     x = np.asarray(problem.bounded(best.x))
+    # the residuals by the fit's compiled programs: computed eagerly from `drapes`, op by
+    # op, they cost 3 s of small compilations (the second solve of each drape, 0.06 s)
     r = problem.evaluate(x)[0]
     drapes = problem.drapes(jnp.asarray(x))
     settled = all(bool(d.converged) for d in drapes) and np.all(np.isfinite(r))
