@@ -144,8 +144,12 @@ def simulate(
     v_start = jnp.zeros_like(x_start) if v0 is None else jnp.asarray(v0, dtype=x_start.dtype)
     y0 = (x_start, jnp.where(scene.is_free[:, None], v_start, 0.0))
     if adjoint is None:
-        adjoint = diffrax.RecursiveCheckpointAdjoint(
-            checkpoints=_store_all_steps(t1, dt, stepsize_controller, max_steps, x_start))
+        checkpoints = _store_all_steps(t1, dt, stepsize_controller, max_steps, x_start)
+        adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints)
+        if checkpoints is not None:
+            # with as many checkpoints as max_steps, equinox's backward loop only steps
+            # back; with fewer, every backward step also recomputes a forward step
+            max_steps = checkpoints
     # diffrax promotes the state to the dtype of the times: a float32 scene keeps float32
     # times (float64 ones would double every step's memory traffic)
     time = lambda t: jnp.asarray(t, dtype=x_start.dtype)
