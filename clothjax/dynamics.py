@@ -34,8 +34,10 @@ def vector_field(t, y, args):
     """dy/dt for y = (x, v), (N, 3) each, m and m/s; args = (scene, fabric)."""
     scene, fabric = args
     x, v = y
-    a = scene.forces(x, v, fabric) / scene.mass(fabric)[:, None]
-    return v, jnp.where(scene.is_free[:, None], a, 0.0)
+    # held particles get zero acceleration: 1/m masked to 0 (a multiply, where a select's
+    # derivative is a second select)
+    inverse_mass = jnp.where(scene.is_free, 1.0 / scene.mass(fabric), 0.0)
+    return v, scene.forces(x, v, fabric) * inverse_mass[:, None]
 
 
 def cloth_term() -> diffrax.ODETerm:

@@ -326,12 +326,12 @@ def _dot(a, b):
 
 
 def _spring_geometry(dx, dv, stiffness, rest, damping):
-    """Length l, direction n (three components), stretching rate n·Δv and pull magnitude
-    k(l − l₀) + c n·Δv of a batch of springs."""
+    """Length l, stretching rate n·Δv (n = Δx/l) and pull magnitude k(l − l₀) + c n·Δv
+    of a batch of springs (per-spring scalars: the direction stays Δx/l, so that the
+    compiled code makes one pass over the springs' scalars and one per component)."""
     length = _spring_lengths(dx)
-    n = [d / length for d in dx]
-    rate = _dot(n, dv)
-    return length, n, rate, stiffness * (length - rest) + damping * rate
+    rate = _dot(dx, dv) / length
+    return length, rate, stiffness * (length - rest) + damping * rate
 
 
 def _spring_pulls(dx, dv, stiffness, rest, damping):
@@ -341,19 +341,25 @@ def _spring_pulls(dx, dv, stiffness, rest, damping):
     Rayleigh dissipation ½c(n·Δv)² in Δv (n = Δx/l): n (k(l − l₀) + c n·Δv); the push on
     j is the opposite. Written out (`tests/test_springs.py` checks it against `jax.grad` of
     `_spring_energy`) so that its derivatives can be too (`_spring_pulls_vjp`)."""
-    _, n, _, magnitude = _spring_geometry(dx, dv, stiffness, rest, damping)
+    length = _spring_lengths(dx)
+    n = [d / length for d in dx]
+    magnitude = stiffness * (length - rest) + damping * _dot(n, dv)
     return [c * magnitude for c in n]
 
 
 def _spring_pulls_vjp(dx, dv, stiffness, rest, damping, cotangent):
-    """Cotangents of (dx, dv, stiffness, rest, damping) for a cotangent of the pulls."""
-    length, n, rate, magnitude = _spring_geometry(dx, dv, stiffness, rest, damping)
-    along = _dot(n, cotangent)
-    normal = lambda a: (lambda t: [ai - ni * t for ai, ni in zip(a, n)])(_dot(n, a))  # (I − nnᵀ) a
-    g_perp, v_perp = normal(cotangent), normal(dv)
-    ddx = [magnitude / length * g + along * stiffness * m + along * damping / length * w
-           for g, m, w in zip(g_perp, n, v_perp)]
-    ddv = [along * damping * m for m in n]
+    """Cotangents of (dx, dv, stiffness, rest, damping) for a cotangent g of the pulls.
+
+    With A = M/l (M the pull magnitude), a = n·g and C = a c/l, the pulls' derivative
+    gives Δx̄ = A g + B Δx + C Δv with B = (a (k − A) − C n·Δv)/l, and Δv̄ = C Δx: a few
+    per-spring scalars, then one multiply-add per component."""
+    length, rate, magnitude = _spring_geometry(dx, dv, stiffness, rest, damping)
+    along = _dot(dx, cotangent) / length
+    a_coef = magnitude / length
+    c_coef = along * damping / length
+    b_coef = (along * (stiffness - a_coef) - c_coef * rate) / length
+    ddx = [a_coef * g + b_coef * d + c_coef * w for g, d, w in zip(cotangent, dx, dv)]
+    ddv = [c_coef * d for d in dx]
     return ddx, ddv, along * (length - rest), -along * stiffness, along * rate
 
 
@@ -512,7 +518,8 @@ def _shift(offsets, a: Float[Array, " N"]) -> Float[Array, "G N"]:
 
 def _shift_transpose(offsets, p: Float[Array, "G N"]) -> Float[Array, " N"]:
     """Dᵀ p: what the slots' values p add up to on their particles (−p on i, +p on i + offset)."""
-    return sum(jnp.roll(p[g], d) for g, d in enumerate(offsets)) - jnp.sum(p, 0)
+    # row by row: jnp.sum(p, 0) is a separate reduction kernel, 3-4× slower than the adds
+    return sum(jnp.roll(p[g], d) - p[g] for g, d in enumerate(offsets))
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
@@ -520,9 +527,9 @@ def _offset_forces(offsets, x, v, stiffness, rest, damping):
     """Spring forces on every particle (N, 3) of springs in the offset layout: −Dᵀ pulls.
 
     Its reverse-mode derivative is written out (`_spring_pulls_vjp`): the same shifts and
-    element-wise arithmetic as the forward pass, 1.4× its cost; left to `jax.vjp`, the
-    transposed shifts cost 3.9× (measured at 64², 24k springs). Forward mode (`jax.jvp`)
-    is therefore not available through it."""
+    element-wise arithmetic as the forward pass, 1.6× its cost (230 and 370 µs at 64²,
+    24k springs); left to `jax.vjp`, the transposed shifts cost 3.9×. Forward mode
+    (`jax.jvp`) is therefore not available through it."""
     pulls = _spring_pulls([_shift(offsets, c) for c in x.T], [_shift(offsets, c) for c in v.T], stiffness, rest, damping)
     return jnp.stack([-_shift_transpose(offsets, p) for p in pulls], 1)
 
