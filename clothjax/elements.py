@@ -540,9 +540,13 @@ def _offset_forces_fwd(offsets, x, v, stiffness, rest, damping):
 
 def _offset_forces_bwd(offsets, residuals, f_bar):
     x, v, stiffness, rest, damping = residuals
-    dx = [_shift(offsets, c) for c in x.T]
-    dv = [_shift(offsets, c) for c in v.T]
-    pull_bar = [-_shift(offsets, c) for c in f_bar.T]  # f = −Dᵀ p  ⇒  p̄ = −D f̄
+    # the differences inside the stacks (unlike `_shift`): here XLA then reads the stacked
+    # differences, where otherwise it fuses "− a" into every consumer as a strided read of
+    # the (N, 3) arrays (measured: reverse pass 7% faster; the forward pass is faster as is)
+    shift = lambda a: jnp.stack([jnp.roll(a, -d) - a for d in offsets])
+    dx = [shift(c) for c in x.T]
+    dv = [shift(c) for c in v.T]
+    pull_bar = [-shift(c) for c in f_bar.T]  # f = −Dᵀ p  ⇒  p̄ = −D f̄
     ddx, ddv, dk, drest, ddamp = _spring_pulls_vjp(dx, dv, stiffness, rest, damping, pull_bar)
     x_bar = jnp.stack([_shift_transpose(offsets, c) for c in ddx], 1)
     v_bar = jnp.stack([_shift_transpose(offsets, c) for c in ddv], 1)
