@@ -497,7 +497,7 @@ class OffsetSprings(AbstractSprings):
         raise NotImplementedError("OffsetSprings has no per-element form: use energy()")
 
     def energy(self, x, fabric=None):
-        return _spring_energy([_shift(self.offsets, c) for c in x.T], self.stiffness, self.rest)
+        return _spring_energy(list(_shifted_rows(self.offsets, x.T)), self.stiffness, self.rest)
 
     def energies(self, x, fabric=None):
         return self.pairs().energies(x, fabric)
@@ -509,11 +509,18 @@ class OffsetSprings(AbstractSprings):
         return _offset_forces(self.offsets, x, v, self.stiffness, self.rest, self.damping)
 
 
-def _shift(offsets, a: Float[Array, " N"]) -> Float[Array, "G N"]:
-    """a[i + offset] − a[i] for every group (D a; wrapping round, those slots are empty), for
-    one component: components are kept apart, so every group is a contiguous shift of a
-    1-D array (measured: 3× faster than shifting (3, N) arrays at 16k particles)."""
-    return jnp.stack([jnp.roll(a, -d) for d in offsets]) - a[None]
+def _shifted_rows(offsets, rows: Float[Array, "R N"]) -> Float[Array, "R G N"]:
+    """D a for every row a: a[i + offset] − a[i] for every group (wrapping round; those
+    slots are empty). Rows are components (of x, v, …) kept apart, so every group is a
+    contiguous shift (measured: 3× faster than shifting (N, 3) arrays at 16k particles),
+    all rows in one array, extended by the largest offset once so that each group is a
+    plain slice (a roll per group and row compiled to a slice and a concatenation each;
+    the 64² Warp scene went from 3.3 to 2.4 ms per frame). The differences are taken
+    inside the stack: XLA materialises the stack, and a "− a" left outside is fused into
+    every consumer as a strided read of the (N, 3) state."""
+    n = rows.shape[1]
+    wrapped = jnp.concatenate([rows, rows[:, : max(offsets)]], axis=1)
+    return jnp.stack([wrapped[:, d : d + n] - rows for d in offsets], 1)
 
 
 def _shift_transpose(offsets, p: Float[Array, "G N"]) -> Float[Array, " N"]:
@@ -527,10 +534,11 @@ def _offset_forces(offsets, x, v, stiffness, rest, damping):
     """Spring forces on every particle (N, 3) of springs in the offset layout: −Dᵀ pulls.
 
     Its reverse-mode derivative is written out (`_spring_pulls_vjp`): the same shifts and
-    element-wise arithmetic as the forward pass, 1.6× its cost (230 and 370 µs at 64²,
-    24k springs); left to `jax.vjp`, the transposed shifts cost 3.9×. Forward mode
+    element-wise arithmetic as the forward pass, 1.8× its cost (143 and 259 µs at 64²,
+    24k springs); left to `jax.vjp`, the transposed shifts cost about 4×. Forward mode
     (`jax.jvp`) is therefore not available through it."""
-    pulls = _spring_pulls([_shift(offsets, c) for c in x.T], [_shift(offsets, c) for c in v.T], stiffness, rest, damping)
+    shifted = _shifted_rows(offsets, jnp.concatenate([x.T, v.T]))
+    pulls = _spring_pulls(list(shifted[:3]), list(shifted[3:]), stiffness, rest, damping)
     return jnp.stack([-_shift_transpose(offsets, p) for p in pulls], 1)
 
 
@@ -540,13 +548,8 @@ def _offset_forces_fwd(offsets, x, v, stiffness, rest, damping):
 
 def _offset_forces_bwd(offsets, residuals, f_bar):
     x, v, stiffness, rest, damping = residuals
-    # the differences inside the stacks (unlike `_shift`): here XLA then reads the stacked
-    # differences, where otherwise it fuses "− a" into every consumer as a strided read of
-    # the (N, 3) arrays (measured: reverse pass 7% faster; the forward pass is faster as is)
-    shift = lambda a: jnp.stack([jnp.roll(a, -d) - a for d in offsets])
-    dx = [shift(c) for c in x.T]
-    dv = [shift(c) for c in v.T]
-    pull_bar = [-shift(c) for c in f_bar.T]  # f = −Dᵀ p  ⇒  p̄ = −D f̄
+    shifted = _shifted_rows(offsets, jnp.concatenate([x.T, v.T, -f_bar.T]))
+    dx, dv, pull_bar = list(shifted[:3]), list(shifted[3:6]), list(shifted[6:])  # f = −Dᵀ p  ⇒  p̄ = −D f̄
     ddx, ddv, dk, drest, ddamp = _spring_pulls_vjp(dx, dv, stiffness, rest, damping, pull_bar)
     x_bar = jnp.stack([_shift_transpose(offsets, c) for c in ddx], 1)
     v_bar = jnp.stack([_shift_transpose(offsets, c) for c in ddv], 1)
