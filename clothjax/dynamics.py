@@ -35,8 +35,10 @@ def vector_field(t, y, args):
     scene, fabric = args
     x, v = y
     # held particles get zero acceleration: 1/m masked to 0 (a multiply, where a select's
-    # derivative is a second select)
-    inverse_mass = jnp.where(scene.is_free, 1.0 / scene.mass(fabric), 0.0)
+    # derivative is a second select); held masses are replaced first, so that a massless
+    # held particle gives no 0·∞ in the derivative with respect to the density
+    free = scene.is_free
+    inverse_mass = jnp.where(free, 1.0 / jnp.where(free, scene.mass(fabric), 1.0), 0.0)
     return v, scene.forces(x, v, fabric) * inverse_mass[:, None]
 
 

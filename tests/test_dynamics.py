@@ -84,3 +84,19 @@ def test_gradient_through_simulation(hanging):
     g = jax.grad(lowest)(0.0)
     fd = (lowest(1e-4) - lowest(-1e-4)) / 2e-4
     np.testing.assert_allclose(g, fd, rtol=1e-3)
+
+
+def test_gradient_with_respect_to_density(hanging):
+    # the accelerations divide by the masses of the free particles only (held ones are
+    # masked, their 1/m never enters the derivative)
+    scene, fabric = hanging
+    dt = 0.5 * float(cj.stable_time_step(scene, fabric))
+
+    def lowest(log_density):
+        f = fabric.replace(density=fabric.density * jnp.exp(log_density), damping=1.0)
+        return jnp.min(cj.simulate(scene, f, 0.05, dt=dt).positions[-1][:, 2])
+
+    g = jax.grad(lowest)(0.0)
+    fd = (lowest(1e-4) - lowest(-1e-4)) / 2e-4
+    assert np.isfinite(g) and abs(g) > 0
+    np.testing.assert_allclose(g, fd, rtol=1e-3)
