@@ -327,8 +327,7 @@ def _dot(a, b):
 
 def _spring_geometry(dx, dv, stiffness, rest, damping):
     """Length l, stretching rate n·Δv (n = Δx/l) and pull magnitude k(l − l₀) + c n·Δv
-    of a batch of springs (per-spring scalars: the direction stays Δx/l, so that the
-    compiled code makes one pass over the springs' scalars and one per component)."""
+    of a batch of springs: per-spring scalars (the direction is left as Δx/l)."""
     length = _spring_lengths(dx)
     rate = _dot(dx, dv) / length
     return length, rate, stiffness * (length - rest) + damping * rate
@@ -511,13 +510,13 @@ class OffsetSprings(AbstractSprings):
 
 def _shifted_rows(offsets, rows: Float[Array, "R N"]) -> Float[Array, "R G N"]:
     """D a for every row a: a[i + offset] − a[i] for every group (wrapping round; those
-    slots are empty). Rows are components (of x, v, …) kept apart, so every group is a
-    contiguous shift (measured: 3× faster than shifting (N, 3) arrays at 16k particles),
-    all rows in one array, extended by the largest offset once so that each group is a
-    plain slice (a roll per group and row compiled to a slice and a concatenation each;
-    the 64² Warp scene went from 3.3 to 2.4 ms per frame). The differences are taken
-    inside the stack: XLA materialises the stack, and a "− a" left outside is fused into
-    every consumer as a strided read of the (N, 3) state."""
+    slots are empty). Rows are components (of x, v, …), so every group is a contiguous
+    shift of each row. All rows are shifted at once from one array extended by the largest
+    offset, so that each group is a plain slice: a `jnp.roll` per group and component
+    compiled to a slice and an unfused concatenation each (64² Warp scene: 3.3 → 2.4 ms
+    per frame). The differences are taken inside the stack: XLA materialises the stack,
+    and a "− a" left outside is fused into every consumer as a strided read of the (N, 3)
+    state."""
     n = rows.shape[1]
     wrapped = jnp.concatenate([rows, rows[:, : max(offsets)]], axis=1)
     return jnp.stack([wrapped[:, d : d + n] - rows for d in offsets], 1)
