@@ -224,6 +224,12 @@ def cusick_scene(specimen_diameter: float = 0.30, support_diameter: float = 0.18
                                   ordering_angle=rotation)
 
 
+def cusick_rotation(seed: int) -> float:
+    """The angle (rad, about the vertical axis) by which `cusick` turns its disc mesh for
+    `seed`, so that where the mesh's spokes lie does not pick the fold positions."""
+    return float(np.random.default_rng([int(seed), 1]).uniform(0, 2 * np.pi))
+
+
 def cusick_start(cloth: mesh.Cloth, specimen_radius: float, support_radius: float, seed: int,
                  droop: float = 0.5, amplitude: float = 1e-3) -> np.ndarray:
     """Start shape of the Cusick solve: the overhang bent down along an arc through `droop`
@@ -273,7 +279,7 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
     """
     if not isinstance(seed, (int, np.integer)):
         raise ValueError(f"seed must be an integer, got {seed!r}")
-    rotation = float(np.random.default_rng([int(seed), 1]).uniform(0, 2 * np.pi))
+    rotation = cusick_rotation(seed)
     cloth, scene = cusick_scene(specimen_diameter, support_diameter, resolution, rotation)
     spacing = CUSICK_SPACING if resolution is None else float(resolution)
     if start is not None:
@@ -345,20 +351,31 @@ def drape_coefficient(drape: Drape, n_angles: int = 360) -> Float[Array, ""]:
 
 
 def node_count(drape: Drape, n_angles: int = 360) -> int:
-    """Number of folds (nodes): peaks of the shadow profile standing out by more than 10 %
-    of its range (and 1 mm). Not differentiable (an integer)."""
-    from scipy.signal import find_peaks
-
+    """Number of folds (nodes) of the drape's shadow (`count_nodes`). Not differentiable."""
     _, r = shadow_profile(drape, n_angles)
     r = np.asarray(r)
     if r.ndim != 1:
         raise ValueError("node_count takes one drape (use drape.unbatch(i) for a batch)")
+    return count_nodes(r)
+
+
+def count_nodes(radius: np.ndarray, smooth: int = 1) -> int:
+    """Number of folds (nodes) in a shadow outline: peaks of the radii r(θ) (m, at equally
+    spaced angles round the full circle) standing out by more than 10 % of their range
+    (and 1 mm). `smooth`: width in samples of a circular moving average applied first (for
+    a measured outline, whose noise would otherwise count as extra peaks)."""
+    from scipy.signal import find_peaks
+
+    r = np.asarray(radius, dtype=float)
+    if smooth > 1:
+        wrapped = np.concatenate([r[-smooth:], r, r[:smooth]])
+        r = np.convolve(wrapped, np.ones(smooth) / smooth, "same")[smooth:-smooth]
     spread = float(r.max() - r.min())
     if spread < 1e-3:
         return 0
     tiled = np.concatenate([r, r, r])
     peaks, _ = find_peaks(tiled, prominence=max(0.1 * spread, 1e-3))
-    return int(np.sum((peaks >= n_angles) & (peaks < 2 * n_angles)))
+    return int(np.sum((peaks >= r.size) & (peaks < 2 * r.size)))
 
 
 def measures(drape: Drape) -> dict:

@@ -39,6 +39,15 @@ def test_shadow_of_a_star(cotton):
     assert lab.node_count(d) == 6
 
 
+def test_count_nodes_of_a_noisy_outline():
+    # 7 folds of ±8 mm under 1.5 mm noise: noise peaks count unless smoothed
+    theta = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    r = 0.13 + 0.008 * np.cos(7 * theta + 0.3) + np.random.default_rng(0).normal(0, 1.5e-3, 360)
+    assert lab.count_nodes(r, smooth=7) == 7
+    assert lab.count_nodes(r) > 7
+    assert lab.count_nodes(np.full(360, 0.13)) == 0
+
+
 def test_cusick_drape_is_plausible(cusick_drape):
     d = cusick_drape
     assert bool(d.converged)
