@@ -59,8 +59,15 @@ failed, i.e. where the loss is rough (a Cusick drape's folds snap between patter
 continued far from where they formed): an unbounded first step from a fresh Hessian
 estimate lands anywhere in the ×/÷ 1000 range, on another fold pattern."""
 
-FOLD_ROUNDS = 2
+FOLD_ROUNDS = 3
 """Times a fit with Cusick terms re-forms the folds at the fitted fabric and refits."""
+
+FOLD_MOVE = float(np.log(1.05))
+"""A fit that ends further than this (in log-parameters: 5 %) from the fabric its Cusick folds
+formed at re-forms them there and refits."""
+
+FOLD_RADIUS = float(np.log(1.3))
+"""A refit on folds formed at a fabric searches within ×/÷ 1.3 of it."""
 
 FD_STEP = 1e-3
 """Central-difference step in log-parameters for the uncertainty Jacobian."""
@@ -604,23 +611,20 @@ def fit_joint(
         res = optimise(problem, start)
         if best is None or float(res[0].fun) < float(best[0].fun):
             best = res
-    # Cusick folds: re-form them at the fitted fabric and refit, while that fits better
+    # Cusick folds continued from a start fabric far from the fitted one are a pattern the
+    # fitted fabric would not form, and bias the fit: re-form them at the fitted fabric
+    # (with the measured fold count where known, `refold`) and refit near there (folds
+    # formed at one fabric stand for it only nearby), until the fit ends near where its
+    # folds formed. The refit is kept even if it fits worse: a closer fit on a pattern
+    # formed elsewhere is no evidence for the parameters.
     formed_at = x0  # where the folds of the terms were formed (by make_term)
     for _ in range(FOLD_ROUNDS if any(t.start is not None for t in problem.terms) else 0):
         x = np.asarray(best[1].bounded(best[0].x))
-        if np.max(np.abs(x - formed_at)) <= FD_STEP:
-            # the fit ended where the folds formed (the uncertainty's finite differences
-            # assume the same folds this far away too): forming them again gives them again
+        if np.max(np.abs(x - formed_at)) <= FOLD_MOVE:
             break
         fitted_now = params.fabric(jnp.asarray(x))
-        refolded = [refold(t, fitted_now) for t in best[1].terms]
-        if not any(changed for _, changed in refolded):
-            break  # the same number of folds forms at the fitted fabric: nothing to refit
-        res, formed_at = optimise(Problem(params, tuple(t for t, _ in refolded)), x), x
-        if float(res[0].fun) >= float(best[0].fun) - negligible:
-            break
-        best = res
-
+        refolded = Problem(params, tuple(refold(t, fitted_now) for t in best[1].terms))
+        best, formed_at = optimise(refolded.around(x, FOLD_RADIUS), x), x
     best, problem = best
     x = np.asarray(problem.bounded(best.x))
     # the residuals by the fit's compiled programs: computed eagerly from `drapes`, op by

@@ -22,7 +22,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from clothjax import Drape, Fabric, lab
 
@@ -41,6 +41,13 @@ as many independent numbers as it has folds; 360 residuals would overstate what 
 
 FOLD_SEEDS = 2
 """Extra fold patterns simulated at the start to measure how much a repeat of the test varies."""
+
+FOLD_SEARCH = 8
+"""Fold patterns (start ripples) `refold` tries for one with the measured number of folds."""
+
+NODE_SMOOTHING = 7
+"""Width (in samples of N_ANGLES) of the moving average before a measured outline's folds are
+counted: at 1-2 mm noise on the radii, unsmoothed noise counts as extra folds."""
 
 
 def shadow_quantiles(radius: Float[Array, "... 360"]) -> Float[Array, "... 12"]:
@@ -89,6 +96,8 @@ class Term(eqx.Module):
         start: for Cusick, a drape whose folds every evaluation continues from, so the loss
             is smooth in the fabric (re-forming folds from scratch would jump between fold
             patterns of the multistable specimen).
+        nodes: for a Cusick shadow contour, its number of folds (−1 if not known, as for a
+            scan): `refold` forms folds with this count where it can.
     """
 
     scene: str | Callable = eqx.field(static=True)
@@ -97,6 +106,7 @@ class Term(eqx.Module):
     data: Float[Array, "..."]
     noise: Float[Array, ""]
     start: Float[Array, "N 3"] | None = None
+    nodes: Int[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(-1))
 
     @property
     def size(self) -> int:
@@ -165,17 +175,19 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     continue_from = drape.positions if scene == "cusick" else None
     check_units(target, _scene_scale(scene, kwargs, drape),
                 what=f"the {scene} scene" if isinstance(scene, str) else "the scene")
+    nodes = -1
     if isinstance(target, ShadowContour):
         if scene == "cantilever":
             raise ValueError("a shadow contour is a Cusick measurement: fit it with the cusick scene")
         radii = target.resample(N_ANGLES)
+        nodes = lab.count_nodes(radii, smooth=NODE_SMOOTHING)
     elif scene == "cusick":
-        radii = scan_shadow(target.points)
+        radii = scan_shadow(target.points)  # sorted radii: a scan's folds are not counted
     else:
         return Term(scene, items, "points", jnp.asarray(target.points), jnp.asarray(noise))
     data = np.asarray(shadow_quantiles(jnp.asarray(radii)))
     noise = float(np.hypot(noise, fold_spread(scene, start, kwargs, drape)))
-    return Term(scene, items, "contour", jnp.asarray(data), jnp.asarray(noise), continue_from)
+    return Term(scene, items, "contour", jnp.asarray(data), jnp.asarray(noise), continue_from, jnp.asarray(nodes))
 
 
 MIN_COVERAGE = 0.25
@@ -200,19 +212,44 @@ def scan_shadow(points: np.ndarray) -> np.ndarray:
     return np.interp(np.linspace(0, 1, N_ANGLES), np.linspace(0, 1, r.size), r)
 
 
-def refold(term: Term, fabric: Fabric) -> tuple[Term, bool]:
-    """The term with its Cusick folds formed afresh (seeded, as `lab.cusick` does) at
-    `fabric`, and whether the number of folds changed; a term without folds is returned
-    unchanged.
+def refold(term: Term, fabric: Fabric) -> Term:
+    """The term with its Cusick folds formed afresh at `fabric` (a term without folds is
+    returned unchanged).
 
-    Continuation keeps the fold pattern of the start fabric; if the fitted fabric forms
-    another pattern (say 8 folds, not 7), only refolding lets the fit find it."""
+    Continuation keeps the fold pattern of the start fabric, and a pattern formed in a
+    fabric twice as stiff or half as stiff is not one this fabric would form: it biases the
+    fit (by up to +19 % in B from a 2× start, `experiments/cusick_repeatability.py`). So
+    does a pattern with another number of folds than the measured one (about 6 % in B per
+    fold). Folds are formed from the scene's seed and, if the measured outline's fold
+    count is known and the pattern has another, from up to `FOLD_SEARCH` − 1 further
+    seeds: the first pattern with the measured count is taken, else the first of those
+    nearest to it."""
     if term.start is None:
-        return term, False
-    fresh = run_scene(term.scene, fabric, term.kwargs)
-    before = lab.node_count(eqx.tree_at(lambda d: d.positions, fresh, term.start))
-    return eqx.tree_at(lambda t: t.start, term, fresh.positions), lab.node_count(fresh) != before
+        return term
+    kwargs = dict(term.kwargs)
+    seed = int(kwargs.pop("seed", 0))
+    wanted, best, best_miss = int(term.nodes), None, np.inf
+    for k in range(FOLD_SEARCH if wanted >= 0 else 1):
+        fresh = run_scene(term.scene, fabric, tuple(sorted({**kwargs, "seed": seed + k}.items())))
+        if not bool(fresh.converged):
+            continue
+        miss = abs(lab.node_count(fresh) - wanted) if wanted >= 0 else 0
+        if k and miss < best_miss:
+            # another seed turns the disc mesh too: turn the drape back onto the term's
+            # mesh (the same particles, turned) and settle it there
+            turn = lab.cusick_rotation(seed) - lab.cusick_rotation(seed + k)
+            c, s = np.cos(turn), np.sin(turn)
+            turned = np.asarray(fresh.positions) @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])
+            fresh = run_scene(term.scene, fabric, term.kwargs, start=turned)
+            if not bool(fresh.converged):
+                continue
+            miss = abs(lab.node_count(fresh) - wanted)
+        if miss < best_miss:
+            best, best_miss = fresh, miss
+        if miss == 0:
+            break
+    return term if best is None else eqx.tree_at(lambda t: t.start, term, best.positions)
 
 
-__all__ = ["MIN_COVERAGE", "N_ANGLES", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "run_scene",
+__all__ = ["FOLD_SEARCH", "MIN_COVERAGE", "N_ANGLES", "NODE_SMOOTHING", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "run_scene",
            "scan_shadow", "shadow_quantiles"]

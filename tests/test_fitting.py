@@ -2,7 +2,9 @@
 
 import warnings
 
+import equinox as eqx
 import h5py
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
@@ -197,6 +199,22 @@ def test_cusick_contour_is_rotation_invariant(cotton):
     turned = fitting.ShadowContour(theta=-(2 * np.pi * np.arange(360) / 360 + 1.234), radius=np.asarray(r))
     term = make_term("cusick", turned, {"resolution": 0.012, "noise": 1e-3}, cotton, 5e-4)
     assert np.max(np.abs(np.asarray(term.residuals(term.drape(cotton))))) < 1e-3 / float(term.noise)
+    assert int(term.nodes) == lab.node_count(d)  # counted on the measured outline, for refold
+
+
+def test_refold_forms_the_measured_number_of_folds(cotton):
+    # at 12 mm, seed 0 forms 9 folds and seed 1 forms 8: a measured 8 is found on seed 1,
+    # whose mesh is turned, and turned back onto the term's (seed 0) mesh
+    from fitting.terms import Term, refold, run_scene
+
+    kwargs = (("resolution", 0.012),)
+    own = run_scene("cusick", cotton, kwargs)
+    assert lab.node_count(own) == 9
+    term = Term("cusick", kwargs, "contour", jnp.zeros(12), jnp.asarray(1e-3), own.positions, jnp.asarray(8))
+    drape = run_scene("cusick", cotton, kwargs, start=refold(term, cotton).start)
+    assert bool(drape.converged) and lab.node_count(drape) == 8
+    unknown = refold(eqx.tree_at(lambda t: t.nodes, term, jnp.asarray(-1)), cotton)  # a scan: the seed's own folds
+    np.testing.assert_allclose(np.asarray(unknown.start), np.asarray(own.positions), atol=1e-6)
 
 
 @pytest.mark.slow
