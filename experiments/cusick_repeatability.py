@@ -17,8 +17,8 @@ fell into. This script measures what that costs a calibration, in two parts.
 Outputs (written atomically) in --out: cusick_repeatability.md (tables and a summary)
 and cusick_repeatability.json (raw records).
 
-    /tmp/venv/bin/python experiments/cusick_repeatability.py           # K = 6, ~15 min on 2 cores
-    /tmp/venv/bin/python experiments/cusick_repeatability.py --k 3     # ~8 min
+    /tmp/venv/bin/python experiments/cusick_repeatability.py           # K = 6, ~23 min on one core
+    /tmp/venv/bin/python experiments/cusick_repeatability.py --k 3     # ~12 min
 """
 
 from __future__ import annotations
