@@ -45,7 +45,7 @@ from clothjax import Drape, Fabric
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
 from .parameters import LIMIT, Parameters, check_free
-from .terms import Term, make_term, refold, run_scene
+from .terms import Term, make_term, refold, reseeded, run_scene
 
 UNIDENTIFIABLE = 0.5
 """Relative standard error above which a parameter is reported as not identifiable."""
@@ -479,12 +479,10 @@ def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarr
     for term, rows in zip(problem.terms, problem.term_rows()):
         if term.start is None:
             continue
-        kwargs = dict(term.kwargs)
-        seed = int(kwargs.pop("seed", 0))
         steps = [np.zeros(P)]
         for k in range(1, repeats + 1):
             # seeds far from the ones the noise estimate and the measurement used
-            drape = run_scene(term.scene, fabric, tuple(sorted({**kwargs, "seed": seed + 1000 + k}.items())))
+            drape = run_scene(term.scene, fabric, reseeded(term.kwargs, 1000 + k))
             n += 1
             rk = np.asarray(term.residuals(drape))
             if not np.all(np.isfinite(rk)):

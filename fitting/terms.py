@@ -73,6 +73,13 @@ def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, 
     return scene(fabric, **kw)
 
 
+def reseeded(kwargs: tuple, offset: int) -> tuple:
+    """Scene kwargs (sorted (name, value) pairs) with the fold seed moved on by `offset`:
+    another repeat of the same test."""
+    given = dict(kwargs)
+    return tuple(sorted({**given, "seed": int(given.get("seed", 0)) + offset}.items()))
+
+
 def _scene_scale(scene, kwargs: dict, drape: Drape | None) -> float:
     """Characteristic size of the scene, m (to catch targets in the wrong units)."""
     if scene == "cantilever":
@@ -140,11 +147,10 @@ def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape) -> float:
     the RMS difference between fold patterns (`FOLD_SEEDS` more seeds) over √2."""
     if scene != "cusick":
         return 0.0
-    seed = int(kwargs.get("seed", 0))
-    rest = {k: v for k, v in kwargs.items() if k != "seed"}
+    items = tuple(sorted(kwargs.items()))
     profiles = [lab.shadow_profile(drape, N_ANGLES)[1]]
     for k in range(1, FOLD_SEEDS + 1):
-        profiles.append(lab.shadow_profile(lab.cusick(fabric, seed=seed + k, throw=False, **rest), N_ANGLES)[1])
+        profiles.append(lab.shadow_profile(run_scene(scene, fabric, reseeded(items, k)), N_ANGLES)[1])
     q = np.asarray(shadow_quantiles(jnp.stack(profiles)))
     diffs = [q[i] - q[j] for i in range(len(q)) for j in range(i)]
     return float(np.sqrt(np.mean(np.square(diffs)) / 2))
@@ -226,11 +232,10 @@ def refold(term: Term, fabric: Fabric) -> Term:
     nearest to it."""
     if term.start is None:
         return term
-    kwargs = dict(term.kwargs)
-    seed = int(kwargs.pop("seed", 0))
+    seed = int(dict(term.kwargs).get("seed", 0))
     wanted, best, best_miss = int(term.nodes), None, np.inf
     for k in range(FOLD_SEARCH if wanted >= 0 else 1):
-        fresh = run_scene(term.scene, fabric, tuple(sorted({**kwargs, "seed": seed + k}.items())))
+        fresh = run_scene(term.scene, fabric, reseeded(term.kwargs, k))
         if not bool(fresh.converged):
             continue
         miss = abs(lab.node_count(fresh) - wanted) if wanted >= 0 else 0
@@ -251,5 +256,5 @@ def refold(term: Term, fabric: Fabric) -> Term:
     return term if best is None else eqx.tree_at(lambda t: t.start, term, best.positions)
 
 
-__all__ = ["FOLD_SEARCH", "MIN_COVERAGE", "N_ANGLES", "NODE_SMOOTHING", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "run_scene",
+__all__ = ["FOLD_SEARCH", "MIN_COVERAGE", "N_ANGLES", "NODE_SMOOTHING", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "reseeded", "run_scene",
            "scan_shadow", "shadow_quantiles"]
