@@ -42,24 +42,19 @@ STARTS = (0.5, 2.0)  # start bend = factor × truth
 SLOPE_FACTORS = (0.9, 1.1)  # B factors for the mean radius's slope in log B
 
 
-def shadow(drape) -> np.ndarray:
-    """The drape's shadow radii, m, at `lab.shadow_profile`'s N_ANGLES angles."""
-    return np.asarray(lab.shadow_profile(drape, N_ANGLES)[1])
-
-
 def fold_patterns(fabric: cj.Fabric, k: int, first: int = 0) -> list[dict]:
     """Node count, drape coefficient and mean shadow radius of K seeds, and d(mean r)/d ln B."""
     records = []
     for seed in range(first, first + k):
         drape = lab.cusick(fabric, seed=seed)
-        radius = {f: shadow(lab.cusick(fabric.replace(bend=fabric.bend * f), seed=seed)).mean()
-                  for f in SLOPE_FACTORS}
-        records.append({"seed": seed, "nodes": int(lab.node_count(drape)), "dc": float(lab.drape_coefficient(drape)),
-                        "mean_radius_m": float(shadow(drape).mean()),
-                        "dr_dlnB_m": float((radius[SLOPE_FACTORS[1]] - radius[SLOPE_FACTORS[0]])
-                                           / np.log(SLOPE_FACTORS[1] / SLOPE_FACTORS[0])),
-                        "theta": np.asarray(lab.shadow_profile(drape, N_ANGLES)[0]).tolist(),
-                        "radius": shadow(drape).tolist()})
+        theta, radius = (np.asarray(a) for a in lab.shadow_profile(drape, N_ANGLES))
+        mean_at = {f: float(np.mean(lab.shadow_profile(lab.cusick(fabric.replace(bend=fabric.bend * f), seed=seed),
+                                                        N_ANGLES)[1])) for f in SLOPE_FACTORS}
+        records.append({"seed": seed, "nodes": lab.count_nodes(radius), "dc": float(lab.drape_coefficient(drape)),
+                        "mean_radius_m": float(radius.mean()),
+                        "dr_dlnB_m": (mean_at[SLOPE_FACTORS[1]] - mean_at[SLOPE_FACTORS[0]])
+                                     / np.log(SLOPE_FACTORS[1] / SLOPE_FACTORS[0]),
+                        "theta": theta.tolist(), "radius": radius.tolist()})
         print(f"seed {seed}: {records[-1]['nodes']} nodes, DC {records[-1]['dc']:.3f}, mean r "
               f"{1e3 * records[-1]['mean_radius_m']:.2f} mm", flush=True)
     return records
