@@ -228,6 +228,23 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
     return q, step, jnp.max(jnp.abs(g)), done
 
 
+def _minimise_each(params: tuple[Scene, Fabric], q0: Float[Array, "n 3"], rtol: float, max_steps: int,
+                   progress: Callable | None):
+    """`_minimise`, solved one problem at a time under `jax.vmap` (in one compiled loop).
+
+    Vectorised, the Newton loop would run every drape until the slowest has converged, take
+    both sides of every `lax.cond` and line-search branch, and still factorise each drape's
+    matrix on its own: a batch of 8 Cusick drapes took 2.2× as long per fabric as a loop."""
+    dynamic, static = eqx.partition((params, q0), eqx.is_array)
+
+    @jax.custom_batching.sequential_vmap
+    def run(dynamic):
+        (scene, fabric), q = eqx.combine(dynamic, static)
+        return _minimise(scene, fabric, q, rtol, max_steps, progress)
+
+    return run(dynamic)
+
+
 @eqx.filter_custom_vjp
 def _implicit(params, q_star):
     """Identity on the equilibrium q*, with the implicit-function-theorem gradient."""
@@ -305,8 +322,8 @@ def settle(
     x_start = scene.positions if x0 is None else jnp.asarray(x0, dtype=scene.positions.dtype)
     q0 = x_start[scene.free]
     params = (scene, fabric)
-    q_star, steps, residual, converged = _minimise(
-        *lax.stop_gradient(params), lax.stop_gradient(q0), rtol, max_steps, progress
+    q_star, steps, residual, converged = _minimise_each(
+        lax.stop_gradient(params), lax.stop_gradient(q0), rtol, max_steps, progress
     )
     q = _implicit(params, q_star)
     if throw:
