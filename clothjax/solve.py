@@ -304,7 +304,8 @@ def settle(
 
     Args:
         scene: the placed cloth (held particles stay at `scene.positions`).
-        fabric: the fabric parameters (a batch via `jax.vmap`).
+        fabric: the fabric parameters. A batch via `jax.vmap` is solved one drape after
+            another in one compiled program (each drape takes its own Newton path).
         x0: (N, 3) start shape for the free particles (default `scene.positions`). The
             minimum reached is the one downhill of x0: break symmetries here.
         rtol: stop when every free particle's net force is below rtol × the weight of an
