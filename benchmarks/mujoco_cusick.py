@@ -57,8 +57,7 @@ SPECIMEN, SUPPORT = 0.30, 0.18
 
 def cusick_geometry(seed: int):
     """clothjax's Cusick cloth and scene for `seed` (the mesh rotation `lab.cusick` uses)."""
-    rotation = float(np.random.default_rng([int(seed), 1]).uniform(0, 2 * np.pi))
-    return lab.cusick_scene(SPECIMEN, SUPPORT, None, rotation)
+    return lab.cusick_scene(SPECIMEN, SUPPORT, None, lab.cusick_rotation(seed))
 
 
 def shell(fabric: cj.Fabric) -> tuple[float, float]:

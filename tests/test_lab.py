@@ -102,7 +102,6 @@ def test_turned_cusick_meshes_share_one_banded_layout():
     # the layout is static: equal layouts let fits over several seeds reuse one compiled solve
     layouts = set()
     for seed in (0, 1, 3, 1002):
-        rotation = float(np.random.default_rng([seed, 1]).uniform(0, 2 * np.pi))
-        _, scene = lab.cusick_scene(0.30, 0.18, None, rotation)
+        _, scene = lab.cusick_scene(0.30, 0.18, None, lab.cusick_rotation(seed))
         layouts.add(scene.layout)
     assert len(layouts) == 1
