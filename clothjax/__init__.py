@@ -20,15 +20,16 @@ from .constraints import limit_elongation  # noqa: E402
 from .contact import Capsule, Collider, Contact, Plane, Sphere, SupportDisc  # noqa: E402
 from .drape import Drape, load  # noqa: E402
 from .dynamics import SymplecticEuler, Trajectory, cloth_term, simulate, stable_time_step, total_energy, vector_field  # noqa: E402
-from .elements import AbstractElements, AbstractSprings, Bending, OffsetSprings, Springs, StretchShear  # noqa: E402
+from .bending import AbstractBending, Bending, StructuredBending  # noqa: E402
+from .elements import AbstractElements, AbstractSprings, OffsetSprings, Springs, StretchShear  # noqa: E402
 from .fabric import GRAVITY, Fabric, named_fabrics  # noqa: E402
 from .mesh import Cloth, MeshError  # noqa: E402
 from .scene import Scene  # noqa: E402
 from .solve import Equilibrium, settle  # noqa: E402
 
 __all__ = [
-    "GRAVITY", "AbstractElements", "AbstractSprings", "Bending", "Capsule", "Cloth", "Collider", "Contact", "Drape",
-    "Equilibrium", "Fabric", "MeshError", "OffsetSprings", "Plane", "Scene", "Sphere", "Springs", "StretchShear",
+    "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "Capsule", "Cloth", "Collider", "Contact", "Drape",
+    "Equilibrium", "Fabric", "MeshError", "OffsetSprings", "Plane", "Scene", "Sphere", "Springs", "StretchShear", "StructuredBending",
     "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "lab", "limit_elongation", "load", "mesh",
     "named_fabrics", "settle", "simulate", "stable_time_step", "total_energy", "vector_field",
 ]

@@ -5,8 +5,7 @@ axis E, so one element is the same module with that axis removed and the energy 
 set is `vmap` of the element energy. The same per-element function gives the element
 Hessians (E, 3k, 3k) that the equilibrium solver assembles.
 
-The three spring sets of the improved mass-spring model are derived here from a `Cloth`
-and a `Fabric`:
+The spring sets of the improved mass-spring model are derived from a `Cloth` and a `Fabric`:
 
 - `StretchShear`: per triangle, a warp spring, a weft spring and a shear spring. The warp
   (weft) spring measures the stretch of the warp (weft) thread through the triangle,
@@ -14,10 +13,8 @@ and a `Fabric`:
   energy density ½(S_w ε_w² + S_f ε_f² + G γ²) times the rest area, the spring constants
   follow from the fabric's N/m values and the rest geometry, so the membrane is the same at
   any mesh size.
-- `Bending`: per triangle, a bend "spring" on a six-particle stencil (the triangle and the
-  three particles across its edges). The stencil gives the curvature tensor of the cloth
-  in the grain frame, exact for quadratic surfaces; energy density
-  ½(B_w κ_ww² + B_f κ_ff² + 2√(B_w B_f) κ_wf²) times the rest area.
+- `Bending` (in `clothjax.bending`): the curvature of the cloth from recovered gradients,
+  on any triangulation.
 - `Springs`: explicit pair springs k(|x_j − x_i| − l₀) with dashpots (seams, user springs).
 """
 
@@ -33,7 +30,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .fabric import Fabric
-from .mesh import Cloth, MeshError
+from .mesh import Cloth
 
 
 class AbstractElements(eqx.Module):
@@ -83,17 +80,6 @@ def _stretch_hessian(d: Float[Array, "3"], rest: Float[Array, ""]) -> Float[Arra
     n = d / length
     outer = jnp.outer(n, n)
     return outer + jnp.maximum(1.0 - rest / length, 0.0) * (jnp.eye(3) - outer)
-
-
-def _inverse_sym3(m: Float[Array, "E 3 3"]) -> Float[Array, "E 3 3"]:
-    """Inverse of a batch of symmetric 3×3 matrices by the adjugate."""
-    a, b, c = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
-    d, e, f = m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
-    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
-    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * A + b * B + c * C
-    adj = jnp.stack([jnp.stack([A, B, C], -1), jnp.stack([B, D, E], -1), jnp.stack([C, E, F], -1)], -2)
-    return adj / det[:, None, None]
 
 
 def _active_faces(cloth: Cloth, held: np.ndarray) -> np.ndarray:
@@ -156,157 +142,6 @@ class StretchShear(AbstractElements):
             index=jnp.asarray(cloth.faces[keep]),
             rest_inverse=jnp.asarray(np.linalg.inv(rest)),
             area=jnp.asarray(0.5 * np.abs(np.linalg.det(rest))),
-        )
-
-
-class Bending(AbstractElements):
-    """Bend springs: the curvature of the cloth from six-particle stencils.
-
-    For each triangle T, the quadratic q(w, f) that takes the particle values at T's three
-    vertices and satisfies one condition per edge gives the curvature tensor
-    κ = (∂²q/∂w², ∂²q/∂w∂f, ∂²q/∂f²) of each coordinate of x, linear in the positions:
-
-    - interior edge: q takes the value of the particle across the edge;
-    - clamped edge (the triangle across is held, e.g. in the cantilever clamp or under the
-      Cusick top disc): q's slope across the edge equals the slope of that held triangle.
-      Treating such an edge like an interior one would fit a parabola through the clamp and
-      halve the curvature at the clamp (a first-order error in the drape);
-    - free edge: the slope across the edge is free and the energy is minimised over it,
-      which is the natural (moment-free) condition of a free edge.
-
-    The energy ½ Σ_T A_T Σ_xyz (B_w κ_ww² + 2√(B_w B_f) κ_wf² + B_f κ_ff²) is quadratic in
-    the positions, invariant under rigid motions, zero for any flat state, and exact for
-    isometric bending of the continuum plate (Poisson ratio 0, Huber's twist rigidity
-    √(B_w B_f)), so a strip in cylindrical bending is a discrete elastica of second order.
-
-    Attributes:
-        index: (E, 6) the triangle's vertices, then the particle across each edge (for a
-            free edge: a placeholder with zero weight).
-        curvature: (E, 3, 6) weights giving (κ_ww, κ_wf, κ_ff) from the six values, 1/m².
-        free: (E, 3, 3) how the free slope of each free edge enters κ, 1/m (zero columns for
-            other edges).
-        is_free: (E, 3) which edges are free.
-        area: (E,) rest area, m².
-    """
-
-    index: Int[Array, "E 6"]
-    curvature: Float[Array, "E 3 6"]
-    free: Float[Array, "E 3 3"]
-    is_free: Bool[Array, "E 3"]
-    area: Float[Array, " E"]
-
-    @staticmethod
-    def curvature_weights(fabric: Fabric) -> Float[Array, "3"]:
-        """Rigidities of (κ_ww, κ_wf, κ_ff): B_w, 2√(B_w B_f), B_f, N·m."""
-        bw, bf = fabric.bend[..., 0], fabric.bend[..., 1]
-        return jnp.stack([bw, 2.0 * jnp.sqrt(bw * bf), bf], -1)
-
-    def stencils(self, fabric: Fabric) -> Float[Array, "E 3 6"]:
-        """Curvature weights of every element after minimising over its free edge slopes.
-
-        κ = A y + B t with t the free slopes; the minimiser of κᵀWκ over t gives
-        κ = (A − B (BᵀWB)⁻¹ BᵀW A) y. Written out for 3×3 blocks (batched small solves
-        are slow on CPU)."""
-        w = self.curvature_weights(fabric)
-        a, b = self.curvature, self.free
-        wb = w[:, None] * b  # W B, (E, 3, 3)
-        m = jnp.einsum("eai,eaj->eij", b, wb) + jax.vmap(jnp.diag)(jnp.where(self.is_free, 0.0, 1.0))
-        return a - jnp.einsum("eai,eij,ebj,ebk->eak", b, _inverse_sym3(m), wb, a)
-
-    def _element_energies(self, xe: Float[Array, "E 6 3"], fabric: Fabric) -> Float[Array, " E"]:
-        kappa = jnp.einsum("eak,ekc->eac", self.stencils(fabric), xe)
-        return 0.5 * self.area * jnp.einsum("a,eac->e", self.curvature_weights(fabric), kappa**2)
-
-    def local_energy(self, x, fabric):
-        one = jax.tree.map(lambda leaf: leaf[None], self)
-        return one._element_energies(x[None], fabric)[0]
-
-    def energies(self, x, fabric):
-        return self._element_energies(x[self.index], fabric)
-
-    def energy(self, x, fabric):
-        return jnp.sum(self.energies(x, fabric))
-
-    def tangent_stiffness(self, x, fabric):
-        # The energy is quadratic: Hessian = A (Sᵀ W S) ⊗ I₃, independent of x.
-        s = self.stencils(fabric)
-        q = self.area[:, None, None] * jnp.einsum("eak,a,eal->ekl", s, self.curvature_weights(fabric), s)
-        return jnp.einsum("ekl,cd->ekcld", q, jnp.eye(3)).reshape(q.shape[0], 18, 18)
-
-    @classmethod
-    def build(cls, cloth: Cloth, held: np.ndarray) -> "Bending":
-        faces, uv = cloth.faces, cloth.uv
-        face_held = held[faces].all(1)
-        keep = _active_faces(cloth, held)
-        tri = faces[keep]
-        neighbours = cloth.edge_neighbours()[keep]  # (E, 3, 2)
-        nface, nlocal = neighbours[..., 0], neighbours[..., 1]
-        kind = np.where(nface < 0, 0, np.where(face_held[np.maximum(nface, 0)], 1, 2))  # free/clamped/interior
-        flap = np.where(nface < 0, tri[:, :1], faces[np.maximum(nface, 0), np.maximum(nlocal, 0)])
-
-        c, s = np.cos(cloth.grain[keep]), np.sin(cloth.grain[keep])
-
-        def frame(points):  # (E, ..., 2) uv -> each face's grain frame
-            u, v = points[..., 0], points[..., 1]
-            cc, ss = c.reshape((-1,) + (1,) * (u.ndim - 1)), s.reshape((-1,) + (1,) * (u.ndim - 1))
-            return np.stack([cc * u + ss * v, -ss * u + cc * v], -1)
-
-        p, pf = frame(uv[tri]), frame(uv[flap])
-        centre = p.mean(1, keepdims=True)
-        area = 0.5 * np.abs(np.cross(np.pad(p[:, 1] - p[:, 0], ((0, 0), (0, 1))),
-                                     np.pad(p[:, 2] - p[:, 0], ((0, 0), (0, 1))))[:, 2])
-        ell = np.sqrt(area)[:, None, None]
-
-        def value_rows(points):  # q at points, in the scaled monomial basis
-            d = (points - centre) / ell
-            return np.stack([np.ones_like(d[..., 0]), d[..., 0], d[..., 1],
-                             0.5 * d[..., 0] ** 2, d[..., 0] * d[..., 1], 0.5 * d[..., 1] ** 2], -1)
-
-        i_loc, j_loc = np.array([1, 2, 0]), np.array([2, 0, 1])  # endpoints of edge k
-        pi, pj = p[:, i_loc], p[:, j_loc]
-        edge = pj - pi
-        normal = np.stack([edge[..., 1], -edge[..., 0]], -1) / np.linalg.norm(edge, axis=-1, keepdims=True)
-        d_mid = (0.5 * (pi + pj) - centre) / ell
-        n0, n1 = normal[..., 0], normal[..., 1]
-        zero = np.zeros_like(n0)
-        slope_rows = np.stack([zero, n0, n1, n0 * d_mid[..., 0], n0 * d_mid[..., 1] + n1 * d_mid[..., 0],
-                               n1 * d_mid[..., 1]], -1) / ell
-
-        E = len(keep)
-        M = np.zeros((E, 6, 6))
-        M[:, :3] = value_rows(p)
-        M[:, 3:] = np.where((kind == 2)[..., None], value_rows(pf), slope_rows)
-        R = np.zeros((E, 6, 6))
-        R[:, np.arange(3), np.arange(3)] = 1.0
-        rows = np.arange(3) + 3
-        R[:, rows, rows] = (kind == 2)
-        # clamped edge: slope of the held neighbour's linear interpolant on (i, j, flap)
-        rest = np.stack([pj - pi, pf - pi], -1)  # (E, 3, 2, 2), columns
-        clamped = kind == 1
-        safe = np.where(clamped[..., None, None], rest, np.eye(2))
-        grad = np.linalg.inv(safe)  # rows: gradients of the barycentric functions of j, flap
-        gj, gf = grad[..., 0, :], grad[..., 1, :]
-        gi = -gj - gf
-        for k in range(3):
-            w = clamped[:, k]
-            R[w, 3 + k, i_loc[k]] += np.sum(gi[w, k] * normal[w, k], -1)
-            R[w, 3 + k, j_loc[k]] += np.sum(gj[w, k] * normal[w, k], -1)
-            R[w, 3 + k, 3 + k] += np.sum(gf[w, k] * normal[w, k], -1)
-        free_rhs = np.zeros((E, 6, 3))
-        free_rhs[:, rows, np.arange(3)] = kind == 0
-
-        cond = np.linalg.cond(M)
-        if not np.all(cond < 1e10):
-            bad = keep[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))]
-            raise MeshError(f"degenerate bending stencil at triangle {int(bad)} (badly shaped or folded mesh)")
-        Minv = np.linalg.inv(M)
-        scale = 1.0 / ell**2
-        return cls(
-            index=jnp.asarray(np.concatenate([tri, flap], 1)),
-            curvature=jnp.asarray((Minv @ R)[:, 3:] * scale),
-            free=jnp.asarray((Minv @ free_rhs)[:, 3:] * scale),
-            is_free=jnp.asarray(kind == 0),
-            area=jnp.asarray(area),
         )
 
 

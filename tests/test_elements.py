@@ -46,50 +46,6 @@ def test_membrane_shear_energy():
     np.testing.assert_allclose(e, 0.5 * 30.0 * gamma**2 * 0.01 + 0.5 * 400.0 * (gamma**2 / 2) ** 2 * 0.01, rtol=1e-3)
 
 
-def test_bending_vanishes_on_affine_and_rigid_maps():
-    cloth = mesh.disc(0.05, 0.008)
-    bend = cj.Bending.build(cloth, np.zeros(cloth.n_particles, bool))
-    x = flat(cloth)
-    rng = np.random.default_rng(0)
-    affine = rng.normal(size=(3, 3)) * 0.3 + np.eye(3)
-    for y in (x, x @ affine.T + 0.1, x @ rotation([1, 2, 3], 0.7).T):
-        assert abs(float(bend.energy(y, FABRIC))) < 1e-18
-        np.testing.assert_allclose(jax.grad(bend.energy)(y, FABRIC), 0.0, atol=1e-14)
-
-
-@pytest.mark.parametrize("direction", ["warp", "weft"])
-def test_bending_energy_of_a_cylinder(direction):
-    # z = κ s²/2 along one grain: energy ½ B κ² × area, exact for this quadratic surface
-    cloth = mesh.rectangle(0.12, 0.08, 0.01)
-    bend = cj.Bending.build(cloth, np.zeros(cloth.n_particles, bool))
-    kappa = 0.5
-    u, v = cloth.uv[:, 0], cloth.uv[:, 1]
-    s = u if direction == "warp" else v
-    x = jnp.asarray(np.stack([u, v, 0.5 * kappa * s**2], 1))
-    b = FABRIC.bend[0] if direction == "warp" else FABRIC.bend[1]
-    # interior stencils are exact; stencils with a free edge may relax the curvature across
-    # it (the moment-free edge condition), which the imposed shape violates
-    interior = ~np.asarray(bend.is_free).any(1)
-    assert interior.sum() > 0.6 * bend.size
-    e = np.asarray(bend.energies(x, FABRIC))[interior]
-    np.testing.assert_allclose(e, 0.5 * b * kappa**2 * np.asarray(bend.area)[interior], rtol=1e-9)
-    # edges parallel to the bending direction carry no moment: those free stencils are exact too
-    assert float(bend.energy(x, FABRIC)) <= 0.5 * b * kappa**2 * 0.12 * 0.08 * (1 + 1e-12)
-
-
-def test_bending_is_rotation_invariant_and_hessian_matches():
-    cloth = mesh.rectangle(0.05, 0.05, 0.01)
-    held = cloth.uv[:, 0] <= 0.0
-    bend = cj.Bending.build(cloth, held)
-    rng = np.random.default_rng(1)
-    x = flat(cloth) + 1e-3 * rng.normal(size=(cloth.n_particles, 3))
-    e = bend.energy(x, FABRIC)
-    np.testing.assert_allclose(bend.energy(x @ rotation([0, 1, 1], 1.1).T + 0.3, FABRIC), e, rtol=1e-9)
-    # the analytic per-element Hessian equals autodiff of the element energy
-    generic = cj.AbstractElements.tangent_stiffness(bend, x, FABRIC)
-    np.testing.assert_allclose(bend.tangent_stiffness(x, FABRIC), generic, rtol=1e-8, atol=1e-12)
-
-
 def test_tangent_stiffness_is_exact_at_rest_and_psd_when_compressed():
     cloth = mesh.rectangle(0.04, 0.04, 0.02)
     ss = cj.StretchShear.build(cloth, np.zeros(cloth.n_particles, bool))
