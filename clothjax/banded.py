@@ -62,6 +62,18 @@ class BandedLayout(eqx.Module):
     def zeros(self) -> Float[Array, " size"]:
         return jnp.zeros(self.size)
 
+    def factorise(self, flat: Float[Array, " size"]) -> "BandedCholesky":
+        """The Cholesky factor of the matrix stored in `flat` (see `cholesky`)."""
+        return cholesky(self, flat)
+
+    def abs_row_sums(self, flat: Float[Array, " size"]) -> Float[Array, " n"]:
+        """Σ_q |A_pq| for every row p (Gershgorin bounds)."""
+        band, n = jnp.abs(self.band(flat)), self.n_dof
+        rows = band[:, 0]
+        for d in range(1, self.bandwidth + 1):
+            rows = rows.at[d:].add(band[: n - d, d]).at[: n - d].add(band[: n - d, d])
+        return rows
+
     def band(self, flat: Float[Array, " size"]) -> Float[Array, "n b1"]:
         """The (n, bandwidth + 1) band array: [q, d] is entry (q + d, q)."""
         return flat[:-1].reshape(self.n_dof, self.bandwidth + 1)

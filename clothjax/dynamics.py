@@ -24,7 +24,6 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .banded import BandedLayout
 from .constraints import limit_elongation
 from .fabric import Fabric
 from .scene import Scene
@@ -97,12 +96,7 @@ class Trajectory(eqx.Module):
 def stable_time_step(scene: Scene, fabric: Fabric) -> Float[Array, ""]:
     """A conservative explicit time-step limit, s: 2 / ω_max with ω_max² bounded by the
     Gershgorin row sums of M⁻¹K at the start shape."""
-    layout: BandedLayout = scene.layout
-    band = jnp.abs(layout.band(scene.tangent_stiffness(scene.positions, fabric)))
-    n = layout.n_dof
-    rows = band[:, 0]
-    for d in range(1, layout.bandwidth + 1):
-        rows = rows.at[d:].add(band[: n - d, d]).at[: n - d].add(band[: n - d, d])
+    rows = scene.layout.abs_row_sums(scene.tangent_stiffness(scene.positions, fabric))
     m = jnp.repeat(scene.mass(fabric)[scene.free], 3)
     return 2.0 / jnp.sqrt(jnp.max(rows / m))
 

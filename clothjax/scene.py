@@ -18,10 +18,25 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .banded import BandedLayout, band_ordering
+from .sparse import SparseLayout
 from .contact import Collider, Contact
-from .elements import AbstractSprings, Bending, StretchShear
+from .bending import AbstractBending, Bending, StructuredBending
+from .elements import AbstractSprings, StretchShear
 from .fabric import GRAVITY, Fabric
 from .mesh import Cloth, MeshError
+
+
+BANDED_LIMIT = 2e9
+"""Largest n b² (unknowns × squared half-bandwidth) for which `Scene.build(solver="auto")`
+picks the banded factorisation. Measured: a Cusick drape (n b² = 3.9·10⁸) settles in 10.8 s
+banded and 14 s sparse; a 10⁴-particle sheet (2.4·10¹⁰) is far faster sparse."""
+
+
+def _component_slots(layout: BandedLayout | SparseLayout, position_of: np.ndarray, pairs: np.ndarray) -> Array:
+    """(M, 3) storage slots of the entries (3p + c, 3q + c) of particle pairs (p, q) (M, 2)."""
+    p = position_of[pairs]  # (M, 2); −1 for held particles
+    dof = np.where(p[..., None] >= 0, 3 * p[..., None] + np.arange(3), -1)  # (M, 2, 3)
+    return jnp.asarray(layout.slots(dof[:, 0], dof[:, 1]))
 
 
 def _element_pairs(index: np.ndarray) -> np.ndarray:
@@ -50,16 +65,16 @@ class Scene(eqx.Module):
     free: Int[Array, " n"]
     area: Float[Array, " N"]
     stretch_shear: StretchShear | None
-    bending: Bending | None
+    bending: AbstractBending | None
     springs: AbstractSprings | None
     contact: Contact | None
     gravity: Float[Array, "3"]
     edges: Int[Array, "E 2"]
     edge_rest: Float[Array, " E"]
     is_free: Bool[Array, " N"]
-    layout: BandedLayout
+    layout: BandedLayout | SparseLayout
     stretch_shear_slots: Int[Array, "E 9 9"] | None
-    bending_slots: Int[Array, "E 18 18"] | None
+    bending_slots: Int[Array, "M 3"] | None
     springs_slots: Int[Array, "E 6 6"] | None
     contact_slots: Int[Array, "n 3 3"] | None
     diagonal_slots: Int[Array, " m"]
@@ -79,6 +94,8 @@ class Scene(eqx.Module):
         membrane: bool = True,
         area: ArrayLike | None = None,
         ordering_angle: float = 0.0,
+        solver: str = "auto",
+        bending: str = "consistent",
     ) -> "Scene":
         """Build a scene from a flat pattern.
 
@@ -99,7 +116,17 @@ class Scene(eqx.Module):
                 mesh. The unknowns are ordered for the banded solver in the pattern turned
                 back by it, so turned copies of one mesh get the same banded layout and reuse
                 each other's compiled solvers (the layout's bandwidth is static).
+            solver: the factorisation of the Newton steps and implicit gradients:
+                "banded" (LAPACK's banded Cholesky, `clothjax.banded`), "sparse" (CHOLMOD
+                with a fill-reducing ordering, `clothjax.sparse`), or "auto": banded while
+                its cost n b² stays below `BANDED_LIMIT` (small strips), sparse beyond.
+            bending: "consistent" (`Bending`: converges on any triangulation) or
+                "structured" (`StructuredBending`: the six-particle stencils, second-order
+                on structured grids and polar discs only, with factors 2–4× cheaper; the
+                lab scenes use it on their own structured meshes).
         """
+        if solver not in ("auto", "banded", "sparse"):
+            raise ValueError(f"solver must be 'auto', 'banded' or 'sparse', got {solver!r}")
         n_all = cloth.n_particles
         if positions is None:
             positions = np.concatenate([cloth.uv, np.zeros((n_all, 1))], 1)
@@ -120,8 +147,13 @@ class Scene(eqx.Module):
         if not np.all(np.isfinite(area) & (area > 0)):
             raise MeshError("area must be positive and finite for every particle")
         stretch_shear = StretchShear.build(cloth, held) if membrane else None
-        bending = Bending.build(cloth, held) if membrane else None
-        index_sets = [np.asarray(e.index) for e in (stretch_shear, bending) if e is not None]
+        if bending not in ("consistent", "structured"):
+            raise ValueError(f"bending must be 'consistent' or 'structured', got {bending!r}")
+        bending = (Bending if bending == "consistent" else StructuredBending).build(cloth, held) if membrane else None
+        index_sets = [np.asarray(stretch_shear.index)] if membrane else []
+        if membrane:
+            bending_pairs = bending.hessian_pairs(n_all)
+            index_sets.append(bending_pairs)
         if springs is not None:
             springs = springs.by_offset()
             index_sets.append(np.asarray(springs.index))
@@ -137,11 +169,18 @@ class Scene(eqx.Module):
         cos, sin = math.cos(ordering_angle), math.sin(ordering_angle)
         reference_uv = cloth.uv[free] @ np.array([[cos, -sin], [sin, cos]])  # turned back by the angle
         order, width = band_ordering(len(free), pairs, reference_uv)
-        free = free[order]
+        n_dof, bandwidth = 3 * len(free), 3 * width + 2
+        if solver == "banded" or (solver == "auto" and n_dof * bandwidth**2 <= BANDED_LIMIT):
+            free = free[order]
+            layout = BandedLayout(n_dof=n_dof, bandwidth=bandwidth)
+        else:  # CHOLMOD orders the unknowns itself; the particles keep the mesh's order
+            block = (3 * pairs[:, :, None] + np.arange(3))  # (P, 2, 3): DOFs of both particles
+            dof_pairs = np.stack(np.broadcast_arrays(block[:, 0, :, None], block[:, 1, None, :]), -1)
+            own = 3 * np.arange(len(free))[:, None, None, None] + np.stack(np.meshgrid(np.arange(3), np.arange(3),
+                                                                                       indexing="ij"), -1)
+            layout = SparseLayout.from_pairs(n_dof, np.concatenate([dof_pairs.reshape(-1, 2), own.reshape(-1, 2)]))
         position_of = -np.ones(n_all, np.int64)
         position_of[free] = np.arange(len(free))
-
-        layout = BandedLayout(n_dof=3 * len(free), bandwidth=3 * width + 2)
 
         def dofs(index):
             p = position_of[np.asarray(index)]  # (E, k)
@@ -171,7 +210,7 @@ class Scene(eqx.Module):
             is_free=jnp.asarray(~held),
             layout=layout,
             stretch_shear_slots=None if stretch_shear is None else slots(stretch_shear.index),
-            bending_slots=None if bending is None else slots(bending.index),
+            bending_slots=None if bending is None else _component_slots(layout, position_of, bending_pairs),
             springs_slots=None if springs is None else slots(springs.index),
             contact_slots=None if contact is None else slots(free[:, None]),
             diagonal_slots=jnp.asarray(layout.diagonal_slots()),
@@ -225,11 +264,12 @@ class Scene(eqx.Module):
 
     def constant_stiffness(self, fabric: Fabric) -> Float[Array, " size"]:
         """The part of the tangent stiffness that does not depend on the positions (the
-        bend springs, which are quadratic), banded, N/m."""
+        bending, whose energy is quadratic), banded, N/m."""
         flat = self.layout.zeros()
         if self.bending is None:
             return flat
-        return flat.at[self.bending_slots].add(self.bending.tangent_stiffness(self.positions, fabric))
+        # H ⊗ I₃ with H on the pairs of `hessian_pairs`
+        return flat.at[self.bending_slots].add(self.bending.hessian_values(fabric)[:, None])
 
     def tangent_stiffness(self, x: Float[Array, "N 3"], fabric: Fabric,
                           constant: Float[Array, " size"] | None = None) -> Float[Array, " size"]:

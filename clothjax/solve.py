@@ -35,7 +35,6 @@ import lineax as lx
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
-from .banded import cholesky
 from .fabric import Fabric
 from .scene import Scene
 
@@ -214,7 +213,7 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
     def body(state):
         q, e, g, mu, step, _ = state
         stiffness = scene.tangent_stiffness(scene.expand(q), fabric, constant)
-        factor = cholesky(layout, stiffness.at[scene.diagonal_slots].add(mu * mdiag.reshape(-1)))
+        factor = layout.factorise(stiffness.at[scene.diagonal_slots].add(mu * mdiag.reshape(-1)))
         return lax.cond(
             factor.ok,
             lambda: inner(q, e, g, mu, factor, step),
@@ -261,13 +260,13 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     scene, fabric = params
     grad_q = jax.grad(_free_energy)
     stiffness = scene.tangent_stiffness(scene.expand(q_star), fabric)
-    factor = cholesky(scene.layout, stiffness)
+    factor = scene.layout.factorise(stiffness)
     # A marginally stable equilibrium may fail the factorisation: precondition with a
     # slightly shifted matrix instead (CG still solves with the exact Hessian).
     shift = 1e-8 * jnp.max(jnp.abs(stiffness))
     factor = lax.cond(
         factor.ok, lambda: factor,
-        lambda: cholesky(scene.layout, stiffness.at[scene.diagonal_slots].add(shift)),
+        lambda: scene.layout.factorise(stiffness.at[scene.diagonal_slots].add(shift)),
     )
     structure = jax.eval_shape(lambda: q_star)
     hessian = lx.JacobianLinearOperator(

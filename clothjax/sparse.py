@@ -1,0 +1,220 @@
+"""Sparse symmetric matrices: a fill-reducing sparse Cholesky factorisation (CHOLMOD).
+
+The banded Cholesky (`clothjax.banded`) costs O(n b²) with a bandwidth set by the mesh's
+ordering; on a closed garment, or a mesh whose stencils reach a few particles out, any
+ordering has a wide band. CHOLMOD's supernodal factorisation with a fill-reducing (AMD)
+ordering costs what the fill needs instead, O(n^1.5) for a surface mesh. It comes from
+cvxopt's wheels (SuiteSparse built in, so nothing else to install); measured on the 2-core
+CI machine (triangle meshes of 10⁴–4·10⁴ particles with dense 3×3 blocks) it refactorises
+as fast as MKL's PARDISO, 10–15× faster than QDLDL, cholespy (no separate numeric
+refactorisation) or SuperLU, with a tenth of PARDISO's install size.
+
+Storage: the lower triangle of the matrix in compressed sparse columns, its values in one
+flat array (plus a scratch slot for entries that are not stored: the upper triangle and
+fixed degrees of freedom), so element matrices are scattered into it with `.at[slots].add`
+exactly as into the banded storage. The symbolic analysis (ordering and elimination tree)
+is done once per sparsity pattern; each Newton step only refactorises numerically.
+
+The factors live on the host. `cholesky` returns a handle to one of a small pool of
+CHOLMOD factors kept per pattern; solves check that the handle's factor has not been
+reused since (a batch with more live factors than the pool raises instead of solving
+with the wrong matrix). Like the banded solver, it is never differentiated and works under
+`jit` and `vmap` (one callback per batch member).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+POOL_SIZE = 64
+"""Factors kept per sparsity pattern (live at once: one per drape of a vmapped batch)."""
+
+
+class _Pattern:
+    """The host side of a sparsity pattern: lower-triangle CSC structure, the CHOLMOD
+    matrix whose values are overwritten per factorisation, and the pool of factors.
+    Interned by content (`_intern`), so scenes of one mesh share compiled solvers."""
+
+    def __init__(self, n: int, indptr: np.ndarray, indices: np.ndarray):
+        self.n, self.indptr, self.indices = n, indptr, indices
+        self.lock = threading.Lock()
+        self.matrix = None
+        self.factors: list = []  # [CHOLMOD factor, generation, last use, solved with since]
+        self.clock = 0
+
+    def _cholmod_matrix(self):
+        from cvxopt import matrix, spmatrix
+
+        if self.matrix is None:
+            cols = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(self.indptr))
+            self.matrix = spmatrix(matrix(np.ones(len(self.indices))), matrix(self.indices.astype(np.int64)),
+                                   matrix(cols), (self.n, self.n))
+            self.values = matrix(0.0, (len(self.indices), 1))
+            self.view = np.asarray(memoryview(self.values)).reshape(-1)  # writable alias of `values`
+        return self.matrix
+
+    def factorise(self, values: np.ndarray) -> tuple[int, int, bool]:
+        """Factorise the matrix with these (lower CSC) values: (slot, generation, ok)."""
+        from cvxopt import cholmod
+
+        with self.lock:
+            a = self._cholmod_matrix()
+            self.view[:] = values
+            a.V = self.values
+            self.clock += 1
+            # A factor that has been solved with since it was made is taken to be done with
+            # (Newton steps and gradients use one factor at a time); a burst of
+            # factorisations with no solves between (a vmapped batch) grows the pool.
+            done = [k for k, entry in enumerate(self.factors) if entry[3]]
+            if done or len(self.factors) >= POOL_SIZE:
+                slot = min(done or range(len(self.factors)), key=lambda k: self.factors[k][2])
+            else:
+                self.factors.append([cholmod.symbolic(a, uplo="L"), 0, 0, False])
+                slot = len(self.factors) - 1
+            entry = self.factors[slot]
+            entry[1] += 1
+            entry[2] = self.clock
+            entry[3] = False
+            try:
+                cholmod.numeric(a, entry[0])
+                ok = True
+            except ArithmeticError:  # not positive definite
+                ok = False
+            return slot, entry[1], ok
+
+    def solve(self, slot: int, generation: int, b: np.ndarray) -> np.ndarray:
+        from cvxopt import cholmod, matrix
+
+        with self.lock:
+            entry = self.factors[slot]
+            if entry[1] != generation:
+                raise RuntimeError(
+                    f"a sparse Cholesky factor was reused while still needed: more than {POOL_SIZE} "
+                    "factorisations of one mesh are live at once (split the vmapped batch)")
+            entry[2] = self.clock
+            entry[3] = True
+            x = matrix(np.ascontiguousarray(b, dtype=np.float64))
+            cholmod.solve(entry[0], x)
+            return np.asarray(x).reshape(b.shape)
+
+
+_PATTERNS: dict = {}
+
+
+def _intern(n: int, indptr: np.ndarray, indices: np.ndarray) -> _Pattern:
+    key = (n, indptr.tobytes(), indices.tobytes())
+    if key not in _PATTERNS:
+        _PATTERNS[key] = _Pattern(n, indptr, indices)
+    return _PATTERNS[key]
+
+
+class SparseLayout(eqx.Module):
+    """Shape of a symmetric sparse matrix of n_dof unknowns (lower triangle, CSC).
+
+    Build with `SparseLayout.from_pairs`; the layout is static (it picks the compiled
+    solver) and shared by every scene with the same pattern."""
+
+    n_dof: int = eqx.field(static=True)
+    pattern: _Pattern = eqx.field(static=True)
+
+    @classmethod
+    def from_pairs(cls, n_dof: int, pairs: Int[np.ndarray, "P 2"]) -> "SparseLayout":
+        """The pattern holding the diagonal and every DOF pair (p, q) in `pairs` (either order)."""
+        pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+        lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+        diag = np.arange(n_dof, dtype=np.int64)
+        col, row = np.concatenate([lo, diag]), np.concatenate([hi, diag])
+        key = np.unique(col * n_dof + row)
+        col, row = key // n_dof, key % n_dof
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(col, minlength=n_dof))]).astype(np.int64)
+        return cls(n_dof=int(n_dof), pattern=_intern(int(n_dof), indptr, row.astype(np.int64)))
+
+    @property
+    def nnz(self) -> int:
+        return len(self.pattern.indices)
+
+    @property
+    def size(self) -> int:
+        return self.nnz + 1
+
+    @property
+    def scratch(self) -> int:
+        return self.nnz
+
+    def slots(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Flat storage index of entries (p, q) (DOF index arrays, −1 = fixed DOF)."""
+        p, q = np.broadcast_arrays(np.asarray(p, np.int64), np.asarray(q, np.int64))
+        stored = (p >= 0) & (q >= 0) & (p >= q)
+        pt = self.pattern
+        qs, ps = np.where(stored, q, 0), np.where(stored, p, 0)
+        # column q holds rows indices[indptr[q]:indptr[q+1]], sorted: a per-column search
+        key = qs * self.n_dof + ps
+        all_keys = np.repeat(np.arange(self.n_dof, dtype=np.int64), np.diff(pt.indptr)) * self.n_dof + pt.indices
+        pos = np.searchsorted(all_keys, key)
+        pos = np.minimum(pos, len(all_keys) - 1)
+        found = stored & (all_keys[pos] == key)
+        if np.any(stored & ~found):
+            raise ValueError("an element couples DOFs outside the sparse pattern")
+        return np.where(found, pos, self.scratch).astype(np.int32)
+
+    def element_slots(self, dofs: np.ndarray) -> np.ndarray:
+        """(E, m, m) storage slots of element matrices whose rows are the DOFs `dofs` (E, m)."""
+        return self.slots(dofs[:, :, None], dofs[:, None, :])
+
+    def diagonal_slots(self) -> np.ndarray:
+        return self.slots(np.arange(self.n_dof), np.arange(self.n_dof))
+
+    def zeros(self) -> Float[Array, " size"]:
+        return jnp.zeros(self.size)
+
+    def factorise(self, flat: Float[Array, " size"]) -> "SparseCholesky":
+        """The Cholesky factor of the matrix stored in `flat` (see `sparse_cholesky`)."""
+        return sparse_cholesky(self, flat)
+
+    def abs_row_sums(self, flat: Float[Array, " size"]) -> Float[Array, " n"]:
+        """Σ_q |A_pq| for every row p (Gershgorin bounds)."""
+        pt = self.pattern
+        cols = np.repeat(np.arange(self.n_dof), np.diff(pt.indptr))
+        v = jnp.abs(flat[:-1])
+        off = jnp.asarray(pt.indices != cols)
+        rows = jnp.zeros(self.n_dof).at[jnp.asarray(pt.indices)].add(v)
+        return rows.at[jnp.asarray(cols)].add(jnp.where(off, v, 0.0))
+
+
+class SparseCholesky(eqx.Module):
+    """A handle to a CHOLMOD factor of a symmetric positive definite sparse matrix."""
+
+    layout: SparseLayout
+    handle: Int[Array, "2"]  # (slot in the pattern's pool, generation)
+    ok: Array  # False if the matrix was not positive definite
+
+    def solve(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
+        """A⁻¹ b."""
+        pattern = self.layout.pattern
+
+        def host(handle, rhs):
+            return pattern.solve(int(handle[0]), int(handle[1]), np.asarray(rhs))
+
+        return jax.pure_callback(host, jax.ShapeDtypeStruct(b.shape, jnp.float64), self.handle,
+                                 b.astype(jnp.float64), vmap_method="sequential")
+
+
+def sparse_cholesky(layout: SparseLayout, flat: Float[Array, " size"]) -> SparseCholesky:
+    """Factorise the symmetric sparse matrix stored in `flat` (numerically: the pattern's
+    symbolic analysis is reused)."""
+    pattern = layout.pattern
+
+    def host(values):
+        slot, generation, ok = pattern.factorise(np.asarray(values)[:-1])
+        return np.array([slot, generation], np.int64), np.asarray(ok)
+
+    handle, ok = jax.pure_callback(
+        host, (jax.ShapeDtypeStruct((2,), jnp.int64), jax.ShapeDtypeStruct((), jnp.bool_)),
+        flat.astype(jnp.float64), vmap_method="sequential")
+    return SparseCholesky(layout, handle, ok)

@@ -1,0 +1,87 @@
+"""The sparse Cholesky (CHOLMOD) against dense algebra and against the banded solver."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import clothjax as cj
+from clothjax import lab
+from clothjax.sparse import SparseLayout
+
+
+def random_spd(n, seed=0):
+    rng = np.random.default_rng(seed)
+    a = np.where(rng.random((n, n)) < 0.1, rng.normal(size=(n, n)), 0.0)
+    a = a + a.T
+    return a + (np.abs(a).sum(1).max() + 1) * np.eye(n)
+
+
+def stored(layout, a):
+    p, q = np.nonzero(a)
+    flat = np.zeros(layout.size)
+    np.add.at(flat, layout.slots(p, q), a[p, q])
+    return jnp.asarray(flat)
+
+
+def test_factor_and_solve_match_dense():
+    n = 80
+    a = random_spd(n)
+    layout = SparseLayout.from_pairs(n, np.stack(np.nonzero(a), 1))
+    flat = stored(layout, a)
+    b = np.random.default_rng(1).normal(size=n)
+    factor = jax.jit(layout.factorise)(flat)
+    assert bool(factor.ok)
+    np.testing.assert_allclose(jax.jit(lambda f, r: f.solve(r))(factor, jnp.asarray(b)), np.linalg.solve(a, b),
+                               rtol=1e-10)
+    # a new factorisation of the same pattern with other values (numeric refactorisation)
+    a2 = a + np.diag(np.arange(n, dtype=float))
+    np.testing.assert_allclose(layout.factorise(stored(layout, a2)).solve(jnp.asarray(b)), np.linalg.solve(a2, b),
+                               rtol=1e-10)
+    assert not bool(layout.factorise(stored(layout, a - 2 * np.abs(a).sum(1).max() * np.eye(n))).ok)
+    # the same pattern is one layout (scenes of one mesh share compiled solvers)
+    assert SparseLayout.from_pairs(n, np.stack(np.nonzero(a), 1)) == layout
+
+
+def test_vmapped_factorisations_stay_apart():
+    n = 30
+    mats = np.stack([random_spd(n, seed=s) for s in range(5)])
+    layout = SparseLayout.from_pairs(n, np.stack(np.nonzero(mats.sum(0)), 1))
+    flats = jnp.stack([stored(layout, m) for m in mats])
+    b = jnp.ones(n)
+    x = jax.vmap(lambda f: layout.factorise(f).solve(b))(flats)
+    np.testing.assert_allclose(x, np.stack([np.linalg.solve(m, np.ones(n)) for m in mats]), rtol=1e-10)
+
+
+def test_settle_is_the_same_with_either_solver(cotton):
+    fabric = cotton.replace(bend=2e-5)
+    cloth, _ = lab.cantilever_scene(0.05, 0.025, "warp", None, "delaunay", 0)
+    x0 = lab.cantilever_start(cloth, fabric, 0.05, 0.0)
+    results = {}
+    for solver in ("banded", "sparse"):
+        scene = cj.Scene.build(cloth, held=cloth.uv[:, 0] <= 1e-9, solver=solver)
+        results[solver] = cj.settle(scene, fabric, x0)
+    assert isinstance(scene.layout, SparseLayout)
+    np.testing.assert_allclose(results["sparse"].positions, results["banded"].positions, atol=1e-9)
+    # and the implicit gradients agree
+    tip = lambda scene, f: cj.settle(scene, f, x0).positions[:, 2].min()
+    grads = [jax.grad(tip, argnums=1)(cj.Scene.build(cloth, held=cloth.uv[:, 0] <= 1e-9, solver=s), fabric).bend
+             for s in ("banded", "sparse")]
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-6)
+
+
+def test_settle_does_not_depend_on_particle_order(cotton):
+    fabric = cotton.replace(bend=2e-5)
+    a = lab.cantilever(fabric, length=0.05, mesh="delaunay")
+    cloth, _ = lab.cantilever_scene(0.05, 0.025, "warp", None, "delaunay", 0)
+    perm = np.random.default_rng(0).permutation(cloth.n_particles)
+    shuffled = cj.Cloth(cloth.uv[perm], np.argsort(perm)[cloth.faces])
+    scene = cj.Scene.build(shuffled, held=shuffled.uv[:, 0] <= 1e-9, solver="sparse")
+    x0 = lab.cantilever_start(shuffled, fabric, 0.05, 0.0)
+    b = cj.settle(scene, fabric, x0)
+    np.testing.assert_allclose(np.asarray(b.positions), np.asarray(a.positions)[perm], atol=1e-8)
+
+
+def test_scene_rejects_unknown_solver():
+    with pytest.raises(ValueError, match="solver"):
+        cj.Scene.build(cj.mesh.rectangle(0.1, 0.1, 0.05), solver="dense")
