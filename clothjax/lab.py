@@ -26,7 +26,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Float
 
-from . import mesh
+from . import mesh as meshing
 from .contact import SupportDisc
 from .drape import Drape
 from .fabric import GRAVITY, Fabric
@@ -44,6 +44,15 @@ CUSICK_PATTERN_SPACING = 0.012
 
 GRAINS = {"warp": 0.0, "weft": math.pi / 2, "bias": math.pi / 4}
 
+MESH_JITTER = 0.3
+"""How far the points of a "delaunay" lab mesh move from their lattice, in spacings."""
+
+
+def _mesh_kind(mesh: str, kinds: tuple[str, ...]) -> str:
+    if mesh not in kinds:
+        raise ValueError(f"mesh must be one of {', '.join(repr(k) for k in kinds)}, got {mesh!r}")
+    return mesh
+
 CONTACT_MARGIN = 5e-4
 """Half the cloth thickness, m: how far the mid-surface stays from colliders."""
 
@@ -58,7 +67,7 @@ def _length(value, name: str) -> float:
     return value
 
 
-def _drape(scene: Scene, cloth: mesh.Cloth, fabric: Fabric, eq, kind: str, geometry: dict) -> Drape:
+def _drape(scene: Scene, cloth: meshing.Cloth, fabric: Fabric, eq, kind: str, geometry: dict) -> Drape:
     return Drape(
         positions=eq.positions, faces=jnp.asarray(cloth.faces), uv=jnp.asarray(cloth.uv), fabric=fabric,
         held=scene.held, steps=eq.steps, residual=eq.residual, converged=eq.converged,
@@ -76,8 +85,14 @@ def _start(scene: Scene, start) -> Array:
 # ------------------------------------------------------------------------------ cantilever
 @functools.lru_cache(maxsize=64)
 def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str = "warp",
-                     resolution: float | None = None) -> tuple[mesh.Cloth, Scene]:
-    """The cloth and scene of the cantilever test (built once per geometry, then cached)."""
+                     resolution: float | None = None, mesh: str = "grid",
+                     mesh_seed: int = 0) -> tuple[meshing.Cloth, Scene]:
+    """The cloth and scene of the cantilever test (built once per geometry, then cached).
+
+    `mesh`: "grid" (a structured grid) or "delaunay" (a constrained Delaunay triangulation
+    of lattice points jittered by ±`MESH_JITTER` spacings, seeded by `mesh_seed`, with the
+    outline and the clamp line u = 0 as edges)."""
+    _mesh_kind(mesh, ("grid", "delaunay"))
     length, width = _length(length, "length"), _length(width, "width")
     if direction not in GRAINS:
         raise ValueError(f"direction must be one of {', '.join(GRAINS)}, got {direction!r}")
@@ -86,13 +101,20 @@ def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str 
         raise ValueError(f"resolution {h} m is too coarse for a {length} m strip (need at least 2 elements)")
     n_u = max(2, round(length / h))
     h_u = length / n_u
-    u = np.arange(-1, n_u + 1) * h_u  # one clamped cell column: u ∈ [−h_u, 0]
-    v = np.linspace(0.0, width, max(1, round(width / h)) + 1)
-    cloth = mesh.grid(u, v, GRAINS[direction])
+    if mesh == "grid":
+        u = np.arange(-1, n_u + 1) * h_u  # one clamped cell column: u ∈ [−h_u, 0]
+        v = np.linspace(0.0, width, max(1, round(width / h)) + 1)
+        cloth = meshing.grid(u, v, GRAINS[direction])
+    else:
+        box = np.array([[-h_u, 0.0], [length, 0.0], [length, width], [-h_u, width]])
+        points = meshing.jittered_points(box[0], box[2], h, MESH_JITTER, int(mesh_seed))
+        cloth = meshing.triangulate(box, h, segments=[[[0.0, 0.0], [0.0, width]]], points=points,
+                                    grain=GRAINS[direction])
     held = cloth.uv[:, 0] <= 1e-9 * h_u
     # concrete even when first called under jit: the cache must never hold tracers
     with jax.ensure_compile_time_eval():
-        return cloth, Scene.build(cloth, held=held)
+        # the grid strip keeps the compact stencils, exact to second order on it
+        return cloth, Scene.build(cloth, held=held, bending="structured" if mesh == "grid" else "consistent")
 
 
 @functools.partial(jax.jit, static_argnames=("n", "continuation", "newton"))
@@ -137,7 +159,7 @@ def strip_rigidity(fabric: Fabric, grain_angle: float) -> Float[Array, ""]:
     return (jnp.sqrt(fabric.bend[..., 0]) * c2 + jnp.sqrt(fabric.bend[..., 1]) * s2) ** 2
 
 
-def cantilever_start(cloth: mesh.Cloth, fabric: Fabric, length: float, grain_angle: float) -> Array:
+def cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: float, grain_angle: float) -> Array:
     """Start shape of the cantilever solve: every cross-section placed on the heavy
     elastica of the strip (`heavy_elastica`), so Newton only corrects the plate effects.
     Starting flat, it would need several times more steps to rotate the strip down."""
@@ -151,8 +173,9 @@ def cantilever_start(cloth: mesh.Cloth, fabric: Fabric, length: float, grain_ang
 
 
 def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direction: str = "warp",
-               resolution: float | None = None, *, start: Array | None = None, rtol: float = 1e-9,
-               max_steps: int = 400, throw: bool = True, progress=None) -> Drape:
+               resolution: float | None = None, *, mesh: str = "grid", mesh_seed: int = 0,
+               start: Array | None = None, rtol: float = 1e-9, max_steps: int = 400, throw: bool = True,
+               progress=None) -> Drape:
     """A fabric strip clamped at one end and hanging under its own weight.
 
     Args:
@@ -161,11 +184,13 @@ def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direc
         width: strip width, m.
         direction: grain along the strip: "warp", "weft" or "bias" (45°).
         resolution: particle spacing, m (default 5 mm).
+        mesh: "grid" (structured) or "delaunay" (irregular: jittered points seeded by
+            `mesh_seed`); see `cantilever_scene`.
         start: optional (N, 3) start shape on this mesh (default: the heavy elastica of
             the fabric's bending rigidity along the strip, `cantilever_start`).
         rtol, max_steps, throw, progress: passed to `settle`.
     """
-    cloth, scene = cantilever_scene(length, width, direction, resolution)
+    cloth, scene = cantilever_scene(length, width, direction, resolution, mesh, int(mesh_seed))
     x0 = cantilever_start(cloth, fabric, float(length), GRAINS[direction]) if start is None else _start(scene, start)
     eq = settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
     geometry = {"length": float(length), "width": float(width), "grain_angle": GRAINS[direction]}
@@ -201,8 +226,15 @@ def bending_length(drape: Drape) -> Float[Array, ""]:
 # ------------------------------------------------------------------------------ Cusick
 @functools.lru_cache(maxsize=64)
 def cusick_scene(specimen_diameter: float = 0.30, support_diameter: float = 0.18,
-                 resolution: float | None = None, rotation: float = 0.0) -> tuple[mesh.Cloth, Scene]:
-    """The cloth and scene of the Cusick test (built once per geometry, then cached)."""
+                 resolution: float | None = None, rotation: float = 0.0, mesh: str = "polar",
+                 mesh_seed: int = 0) -> tuple[meshing.Cloth, Scene]:
+    """The cloth and scene of the Cusick test (built once per geometry, then cached).
+
+    `mesh`: "polar" (a structured polar grid over the overhang, `mesh.disc`) or "delaunay"
+    (a constrained Delaunay triangulation of lattice points jittered by ±`MESH_JITTER`
+    spacings, seeded by `mesh_seed`, with the rim and the support's edge as edges);
+    `rotation` (rad) turns either about the centre."""
+    _mesh_kind(mesh, ("polar", "delaunay"))
     R = _length(specimen_diameter, "specimen_diameter") / 2
     Rs = _length(support_diameter, "support_diameter") / 2
     if not Rs < R:
@@ -210,7 +242,12 @@ def cusick_scene(specimen_diameter: float = 0.30, support_diameter: float = 0.18
     h = _length(CUSICK_SPACING if resolution is None else resolution, "resolution")
     if h > (R - Rs) / 2:
         raise ValueError(f"resolution {h} m is too coarse for a {R - Rs:.3f} m overhang (need at least 2 rings)")
-    cloth = mesh.disc(R, h, rings=(Rs,), rotation=rotation)
+    if mesh == "polar":
+        cloth = meshing.disc(R, h, rings=(Rs,), rotation=rotation)
+    else:
+        cloth = _delaunay_disc(R, Rs, h, int(mesh_seed))
+        c, s = math.cos(rotation), math.sin(rotation)
+        cloth = meshing.Cloth(cloth.uv @ np.array([[c, s], [-s, c]]), cloth.faces, cloth.grain)
     held = np.linalg.norm(cloth.uv, axis=1) <= Rs * (1 + 1e-9)
     # The cloth's mid-surface lies half a thickness (the contact margin) above the disc
     # and outside its rim: the clamped cloth just touches the support, and the support
@@ -221,7 +258,21 @@ def cusick_scene(specimen_diameter: float = 0.30, support_diameter: float = 0.18
         # every rotation of the disc mesh shares the banded layout of the unturned one:
         # fits that simulate several seeds compile the solve once
         return cloth, Scene.build(cloth, held=held, colliders=(support,), contact_margin=margin,
-                                  ordering_angle=rotation)
+                                  ordering_angle=rotation, bending="structured" if mesh == "polar" else "consistent")
+
+
+def _delaunay_disc(radius: float, support_radius: float, spacing: float, seed: int) -> meshing.Cloth:
+    """An irregular disc: jittered lattice points, the rim and the support circle as edges."""
+    def circle(r):
+        n = max(6, round(2 * math.pi * r / spacing))
+        t = np.arange(n) * 2 * math.pi / n
+        return r * np.stack([np.cos(t), np.sin(t)], 1)
+
+    points = meshing.jittered_points((-radius, -radius), (radius, radius), spacing, MESH_JITTER, seed)
+    r = np.linalg.norm(points, axis=1)
+    points = points[(r < radius - 0.5 * spacing) & (np.abs(r - support_radius) > 0.5 * spacing)]
+    ring = circle(support_radius)
+    return meshing.triangulate(circle(radius), spacing, segments=[np.concatenate([ring, ring[:1]])], points=points)
 
 
 def cusick_rotation(seed: int) -> float:
@@ -230,7 +281,7 @@ def cusick_rotation(seed: int) -> float:
     return float(np.random.default_rng([int(seed), 1]).uniform(0, 2 * np.pi))
 
 
-def cusick_start(cloth: mesh.Cloth, specimen_radius: float, support_radius: float, seed: int,
+def cusick_start(cloth: meshing.Cloth, specimen_radius: float, support_radius: float, seed: int,
                  droop: float = 0.5, amplitude: float = 1e-3) -> np.ndarray:
     """Start shape of the Cusick solve: the overhang bent down along an arc through `droop`
     radians, plus a seeded random ripple of 3 to 12 waves around the rim.
@@ -259,8 +310,9 @@ def cusick_start(cloth: mesh.Cloth, specimen_radius: float, support_radius: floa
 
 
 def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: float = 0.18,
-           resolution: float | None = None, seed: int = 0, *, start: Array | None = None, rtol: float = 1e-9,
-           max_steps: int = 600, throw: bool = True, progress=None) -> Drape:
+           resolution: float | None = None, seed: int = 0, *, mesh: str = "polar", mesh_seed: int = 0,
+           start: Array | None = None, rtol: float = 1e-9, max_steps: int = 600, throw: bool = True,
+           progress=None) -> Drape:
     """The Cusick drape test: a circular specimen clamped on a support disc.
 
     Args:
@@ -271,6 +323,9 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
         seed: picks the symmetry-breaking ripple of the start shape (`cusick_start`) and
             the rotation of the mesh; fold positions, and sometimes their number, depend
             on it as they do between repeats of the real test.
+        mesh: "polar" (structured) or "delaunay" (irregular, seeded by `mesh_seed`); see
+            `cusick_scene`. Either way the folds form on the coarse polar pattern mesh, so
+            one seed gives one fold pattern on both.
         start: optional (N, 3) start shape on this mesh (same geometry, resolution and
             seed), typically the drape of a nearby fabric: the solve then follows its folds
             (continuation) instead of forming new ones, so the drape is a smooth function
@@ -280,11 +335,11 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
     if not isinstance(seed, (int, np.integer)):
         raise ValueError(f"seed must be an integer, got {seed!r}")
     rotation = cusick_rotation(seed)
-    cloth, scene = cusick_scene(specimen_diameter, support_diameter, resolution, rotation)
+    cloth, scene = cusick_scene(specimen_diameter, support_diameter, resolution, rotation, mesh, int(mesh_seed))
     spacing = CUSICK_SPACING if resolution is None else float(resolution)
     if start is not None:
         x0 = _start(scene, start)
-    elif spacing < CUSICK_PATTERN_SPACING:
+    elif spacing < CUSICK_PATTERN_SPACING or mesh != "polar":
         # The folds form on a coarse pattern mesh and the fine mesh starts from that drape,
         # so a seed gives the same fold pattern at every resolution (and the fine solve
         # only refines it).
@@ -292,7 +347,7 @@ def cusick(fabric: Fabric, specimen_diameter: float = 0.30, support_diameter: fl
         x0 = cusick_start(cloth_c, specimen_diameter / 2, support_diameter / 2, int(seed))
         pattern = settle(scene_c, fabric, jnp.asarray(x0), rtol=max(rtol, 1e-6), max_steps=max_steps,
                          throw=False, progress=progress)
-        index, weights = mesh.interpolation(cloth_c, cloth.uv)
+        index, weights = meshing.interpolation(cloth_c, cloth.uv)
         x0 = jnp.einsum("mk,mkc->mc", weights, pattern.positions[index])
         held = np.ones(scene.n_particles, bool)
         held[np.asarray(scene.free)] = False  # numpy: the scene is a constant here, even under jit

@@ -266,3 +266,165 @@ def _check_spacing(spacing, size):
         raise MeshError(f"pattern size must be a positive length in metres, got {size}")
     if spacing > size:
         raise MeshError(f"resolution {spacing} m is coarser than the pattern itself ({size} m)")
+
+
+# ------------------------------------------------------------------------------ triangulation
+def _polygon(points, name: str) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 3:
+        raise MeshError(f"{name} must be a polygon of at least 3 (u, v) points, shape (M, 2), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise MeshError(f"{name} contains NaN or infinite coordinates")
+    if np.allclose(p[0], p[-1]):
+        p = p[:-1]  # a closed polyline: the last point repeats the first
+    return p
+
+
+def _polyline(points, name: str) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2:
+        raise MeshError(f"{name} must be a polyline of at least 2 (u, v) points, shape (M, 2), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise MeshError(f"{name} contains NaN or infinite coordinates")
+    return p
+
+
+def _resample(points: np.ndarray, spacing: float, closed: bool) -> np.ndarray:
+    """The polyline's corners plus points on each segment at most `spacing` apart."""
+    ends = np.roll(points, -1, 0) if closed else points[1:]
+    starts = points if closed else points[:-1]
+    out = []
+    for a, b in zip(starts, ends):
+        n = max(1, int(math.ceil(np.linalg.norm(b - a) / spacing - 1e-9)))
+        out.append(a + (b - a) * (np.arange(n) / n)[:, None])
+    if not closed:
+        out.append(points[-1:])
+    return np.concatenate(out)
+
+
+def _self_intersection(p: np.ndarray) -> tuple[int, int] | None:
+    """A pair of non-adjacent edges of the closed polygon p that cross, or None."""
+    a, b = p, np.roll(p, -1, 0)
+    d = b - a
+    cross = lambda u, v: u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+    # orientation tests of every edge pair (M² for the outlines of sewing patterns: small)
+    o1 = cross(d[:, None], a[None] - a[:, None])
+    o2 = cross(d[:, None], b[None] - a[:, None])
+    o3 = cross(d[None], a[:, None] - a[None])
+    o4 = cross(d[None], b[:, None] - a[None])
+    tol = 1e-12 * np.max(np.abs(p)) ** 2
+    hit = (o1 * o2 < -tol) & (o3 * o4 < -tol)
+    m = len(p)
+    i, j = np.nonzero(np.triu(hit, 2))
+    keep = ~((i == 0) & (j == m - 1))
+    return (int(i[keep][0]), int(j[keep][0])) if keep.any() else None
+
+
+def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, grain: float = 0.0,
+                min_angle: float = 30.0) -> Cloth:
+    """A constrained quality triangulation of a flat pattern piece (Shewchuk's Triangle).
+
+    Args:
+        outline: (M, 2) the piece's outline in (u, v), m: a polygon (curved edges given as
+            polylines), either orientation, not self-intersecting.
+        spacing: target edge length, m; boundary and segments are split at most this far
+            apart and triangles are at most an equilateral triangle of this side.
+        holes: polygons (K, 2) cut out of the piece.
+        segments: polylines (K, 2) inside the piece that must be edges of the mesh (a clamp
+            line, a fold line, the legs of a dart).
+        points: optional (P, 2) interior points to triangulate instead of Triangle's own
+            (no refinement: the constrained Delaunay triangulation of the given points, e.g.
+            jittered ones to test a scheme on irregular meshes).
+        grain: warp direction in the (u, v) plane, radians.
+        min_angle: smallest triangle angle Triangle guarantees, degrees (≤ 33).
+
+    Triangle is free for research and non-commercial use; commercial use needs a licence
+    from its author (see the `triangle` package).
+    """
+    import triangle as tr
+
+    outer = _polygon(outline, "outline")
+    size = float(np.max(np.ptp(outer, axis=0)))
+    _check_spacing(spacing, size)
+    loops = [outer] + [_polygon(h, f"hole {k}") for k, h in enumerate(holes)]
+    for k, loop in enumerate(loops):
+        crossing = _self_intersection(loop)
+        if crossing is not None:
+            what = "outline" if k == 0 else f"hole {k - 1}"
+            raise MeshError(f"the {what} intersects itself (edges {crossing[0]} and {crossing[1]})")
+    vertices, edges = [], []
+    offset = 0
+    for loop in loops:
+        ring = _resample(loop, spacing, closed=True)
+        vertices.append(ring)
+        idx = offset + np.arange(len(ring))
+        edges.append(np.stack([idx, np.roll(idx, -1)], 1))
+        offset += len(ring)
+    for k, line in enumerate(segments):
+        line = _resample(_polyline(line, f"segment {k}"), spacing, closed=False)
+        vertices.append(line)
+        idx = offset + np.arange(len(line))
+        edges.append(np.stack([idx[:-1], idx[1:]], 1))
+        offset += len(line)
+    vertices, edges = np.concatenate(vertices), np.concatenate(edges)
+    # segments that start or end on the outline repeat its points: merge them (Triangle
+    # crashes on duplicate vertices)
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(vertices)
+    same = tree.query_pairs(1e-9 * size, output_type="ndarray")
+    first = np.arange(len(vertices))
+    for i, j in sorted(map(tuple, np.sort(same, 1)), key=lambda p: p[1]):
+        first[j] = first[i]
+    first = first[first]
+    keep, remap = np.unique(first, return_inverse=True)
+    vertices, edges = vertices[keep], remap[edges]
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    if points is not None:
+        inner = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if not np.all(np.isfinite(inner)):
+            raise MeshError("points contain NaN or infinite coordinates")
+        near, _ = cKDTree(vertices).query(inner)
+        vertices = np.concatenate([vertices, inner[near > 0.5 * spacing]])  # no slivers at the boundary
+    data = {"vertices": vertices, "segments": edges}
+    hole_points = [_interior_point(h) for h in loops[1:]]
+    if hole_points:
+        data["holes"] = np.asarray(hole_points)
+    if points is None:
+        max_area = math.sqrt(3) / 4 * (1.25 * spacing) ** 2  # refinement stops at ~0.8 of that side
+        options = f"pq{float(min_angle):.4f}a{max_area:.15f}"  # Triangle reads no exponents
+    else:
+        options = "p"
+    result = tr.triangulate(data, options + "Q")
+    if "triangles" not in result or len(result["triangles"]) == 0:
+        raise MeshError("the outline encloses no area to triangulate")
+    uv, faces = result["vertices"], result["triangles"]
+    used = np.unique(faces)  # Triangle may drop given points outside the outline
+    remap = -np.ones(len(uv), np.int64)
+    remap[used] = np.arange(len(used))
+    return Cloth(uv[used], remap[faces], grain)
+
+
+def _interior_point(polygon: np.ndarray) -> np.ndarray:
+    """A point strictly inside a simple polygon (for Triangle's hole markers)."""
+    import triangle as tr
+
+    n = len(polygon)
+    t = tr.triangulate({"vertices": polygon, "segments": np.stack([np.arange(n), np.roll(np.arange(n), -1)], 1)}, "pQ")
+    tri = t["vertices"][t["triangles"]]
+    a, b = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    return tri[int(np.argmax(np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])))].mean(0)
+
+
+def jittered_points(lower, upper, spacing: float, jitter: float = 0.3, seed: int = 0) -> np.ndarray:
+    """Points of a square lattice of `spacing` over the box [lower, upper] (2-vectors, m),
+    each moved by a uniform random offset of up to ±jitter × spacing per coordinate:
+    interior points for an irregular `triangulate` mesh (points within half a spacing of
+    the box's edges are dropped, the outline's own points take their place)."""
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    n = np.maximum(1, np.round((upper - lower) / spacing)).astype(int)
+    u = lower[0] + (np.arange(1, n[0]) + 0.0) * (upper[0] - lower[0]) / n[0]
+    v = lower[1] + (np.arange(1, n[1]) + 0.0) * (upper[1] - lower[1]) / n[1]
+    p = np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
+    rng = np.random.default_rng(seed)
+    return p + rng.uniform(-jitter, jitter, p.shape) * spacing

@@ -53,3 +53,39 @@ def test_bad_spacing():
         mesh.rectangle(0.1, 0.1, -0.01)
     with pytest.raises(cj.MeshError, match="coarser"):
         mesh.disc(0.1, 0.5)
+
+
+def test_triangulate_a_pattern_with_a_hole_and_a_segment():
+    outline = [[0.0, 0.0], [0.2, 0.0], [0.2, 0.1], [0.0, 0.1]]
+    hole = [[0.05, 0.03], [0.08, 0.03], [0.08, 0.06], [0.05, 0.06]]
+    c = mesh.triangulate(outline, 0.01, holes=[hole], segments=[[[0.12, 0.0], [0.12, 0.1]]], grain=0.2)
+    np.testing.assert_allclose(c.face_areas().sum(), 0.02 - 0.03 * 0.03, rtol=1e-12)
+    np.testing.assert_allclose(c.grain, 0.2)
+    edges = c.edges()
+    length = np.linalg.norm(c.uv[edges[:, 1]] - c.uv[edges[:, 0]], axis=1)
+    assert length.max() < 1.6 * 0.01 and abs(np.median(length) / 0.01 - 1) < 0.2  # about the spacing
+    # the segment is a line of the mesh: no triangle crosses u = 0.12
+    u = c.uv[c.faces, 0]
+    assert not np.any((u.min(1) < 0.12 - 1e-9) & (u.max(1) > 0.12 + 1e-9))
+    assert len(c.boundary_loops()) == 2
+
+
+def test_triangulate_given_points_keeps_them():
+    box = [[0.0, 0.0], [0.1, 0.0], [0.1, 0.05], [0.0, 0.05]]
+    pts = mesh.jittered_points((0, 0), (0.1, 0.05), 0.01, seed=4)
+    c = mesh.triangulate(box, 0.01, points=pts)
+    kept = cj.mesh.interpolation(c, pts)[1].max(1) > 1 - 1e-9  # each point is a vertex
+    assert kept.mean() > 0.9
+    np.testing.assert_allclose(c.face_areas().sum(), 0.005, rtol=1e-12)
+
+
+@pytest.mark.parametrize("outline, spacing, message", [
+    ([[0, 0], [1, 1], [1, 0], [0, 1]], 0.1, "intersects itself"),
+    ([[0, 0], [1, 0]], 0.1, "at least 3"),
+    ([[0, 0], [1, 0], [np.nan, 1]], 0.1, "NaN"),
+    ([[0, 0], [1, 0], [0, 1]], -0.1, "positive"),
+    ([[0, 0], [1, 0], [0, 1]], 5.0, "coarser"),
+])
+def test_triangulate_rejects_bad_outlines(outline, spacing, message):
+    with pytest.raises(cj.MeshError, match=message):
+        mesh.triangulate(outline, spacing)
