@@ -4,9 +4,12 @@
     python benchmarks/lab.py --big           # also a vmapped batch of 64 Cusick drapes (slow)
     python benchmarks/lab.py --refinement    # also Cusick at 2x finer resolution (slow)
     python benchmarks/lab.py --only batch-cusick:8   # one item
+    python benchmarks/lab.py --sheets        # also the sheet on a sphere (slow)
 
-Items: cantilever and Cusick settle and gradient; chord-angle errors against the heavy
-elastica; vmapped batches of 1, 8 and 64 fabrics (cantilever; Cusick 1 and 8, 64 with
+Items: cantilever and Cusick settle and gradient (Cusick also on an irregular disc,
+`cusick-delaunay`); chord-angle errors against the heavy elastica on the grid and on
+jittered Delaunay strips (`elastica-delaunay[:SEED]`, 5 and 2.5 mm); with --sheets, a 1 m
+cotton sheet pinned on a 30 cm sphere (`sheet:SPACING:SOLVER`, 10⁴ and 4·10⁴ particles); vmapped batches of 1, 8 and 64 fabrics (cantilever; Cusick 1 and 8, 64 with
 --big) with their per-fabric time and throughput relative to one fabric at a time; a full
 fit (a warp strip scan, free bend, from a 2.5x wrong start). Each item runs in its own
 process, so its `peak_rss_mb` is its own peak resident memory (including JAX and its
@@ -45,30 +48,55 @@ def cantilever(repeat):
           "gradient_s": grad_s, "gradient_compile_s": grad_compile_s, "peak_rss_mb": peak_rss_mb()})
 
 
-def elastica(resolution=None):
+def elastica(resolution=None, mesh="grid", mesh_seed=0):
     errors = {}
     for gamma in (1.0, 2.0, 4.0, 8.0, 16.0, 30.0):
         fabric = cj.Fabric(density=0.2, stretch=5000.0, shear=50.0, bend=0.2 * cj.GRAVITY * 0.15**3 / gamma)
-        angle = float(lab.chord_angle(lab.cantilever(fabric, resolution=resolution)))
+        angle = float(lab.chord_angle(lab.cantilever(fabric, resolution=resolution, mesh=mesh, mesh_seed=mesh_seed)))
         nodes = np.asarray(lab.heavy_elastica(jnp.asarray(gamma), n=2000))
         exact = float(np.degrees(np.arctan2(nodes[-1, 1], nodes[-1, 0])))
         errors[str(gamma)] = angle - exact
-    emit({"scene": "cantilever-vs-heavy-elastica", "resolution_m": resolution or lab.CANTILEVER_SPACING,
+    emit({"scene": "cantilever-vs-heavy-elastica", "mesh": mesh, "mesh_seed": mesh_seed,
+          "resolution_m": resolution or lab.CANTILEVER_SPACING,
           "chord_angle_error_deg": errors, "max_abs_error_deg": max(abs(e) for e in errors.values())})
 
 
-def cusick(repeat, resolution=None, seeds=(0,), fabric_name="cotton", gradient=True):
+def sheet(spacing: float, solver: str, gradient: bool = True):
+    """A 1 m × 1 m cotton sheet pinned at its centre on top of a 30 cm-radius sphere."""
+    cotton = cj.named_fabrics()["cotton"]
+    cloth = cj.mesh.rectangle(1.0, 1.0, spacing)
+    uv = cloth.uv - 0.5
+    cloth = cj.Cloth(uv, cloth.faces)
+    held = np.linalg.norm(uv, axis=1) < 1e-9
+    sphere = cj.Sphere((0.0, 0.0, -0.3 - 5e-4), 0.3)
+    t0 = time.perf_counter()
+    scene = cj.Scene.build(cloth, held=held, colliders=(sphere,), solver=solver)
+    build_s = time.perf_counter() - t0
+    drape, settle_s, compile_s = timed(lambda: cj.settle(scene, cotton, max_steps=1000), 1)
+    record = {"scene": "sheet-on-sphere", "spacing_m": spacing, "solver": solver, "particles": cloth.n_particles,
+              "layout": type(scene.layout).__name__, "build_s": build_s, "newton_steps": int(drape.steps),
+              "converged": bool(drape.converged), "settle_s": settle_s, "settle_compile_s": compile_s}
+    if gradient:
+        grad = jax.grad(lambda b: jnp.mean(cj.settle(scene, cotton.replace(bend=b), max_steps=1000).positions[:, 2]))
+        _, grad_s, grad_compile_s = timed(lambda: grad(cotton.bend), 1)
+        record.update(gradient_s=grad_s, gradient_compile_s=grad_compile_s, gradient_over_settle=grad_s / settle_s)
+    record["peak_rss_mb"] = peak_rss_mb()
+    emit(record)
+
+
+def cusick(repeat, resolution=None, seeds=(0,), fabric_name="cotton", gradient=True, mesh="polar"):
     fabric = cj.named_fabrics()[fabric_name]
     for seed in seeds:
-        drape, settle_s, compile_s = timed(lambda: lab.cusick(fabric, resolution=resolution, seed=seed), repeat)
-        record = {"scene": "cusick", "fabric": fabric_name, "seed": seed,
+        drape, settle_s, compile_s = timed(lambda: lab.cusick(fabric, resolution=resolution, seed=seed, mesh=mesh),
+                                           repeat)
+        record = {"scene": "cusick", "mesh": mesh, "fabric": fabric_name, "seed": seed,
                   "resolution_m": resolution or lab.CUSICK_SPACING,
                   "particles": int(drape.positions.shape[0]), "free_particles": int((~drape.held).sum()),
                   "newton_steps": int(drape.steps), "settle_s": settle_s, "settle_compile_s": compile_s,
                   "drape_coefficient": float(lab.drape_coefficient(drape)), "node_count": lab.node_count(drape)}
         if gradient:
             grad = jax.grad(lambda b: lab.drape_coefficient(lab.cusick(fabric.replace(bend=b), resolution=resolution,
-                                                                         seed=seed)))
+                                                                         seed=seed, mesh=mesh)))
             _, grad_s, grad_compile_s = timed(lambda: grad(fabric.bend), repeat)
             record.update(gradient_s=grad_s, gradient_compile_s=grad_compile_s,
                           gradient_over_settle=grad_s / settle_s)
@@ -134,8 +162,15 @@ def run_item(item: str, args) -> None:
         cantilever(args.repeat)
     elif name == "elastica":
         elastica()
-    elif name == "cusick":
-        cusick(args.repeat, seeds=tuple(int(s) for s in args.seeds.split(",")))
+    elif name == "elastica-delaunay":
+        for resolution in (0.005, 0.0025):
+            elastica(resolution, mesh="delaunay", mesh_seed=int(size or 0))
+    elif name in ("cusick", "cusick-delaunay"):
+        cusick(args.repeat, seeds=tuple(int(s) for s in args.seeds.split(",")),
+               mesh="delaunay" if name == "cusick-delaunay" else "polar")
+    elif name == "sheet":  # sheet:SPACING:SOLVER, e.g. sheet:0.01:sparse
+        spacing, _, solver = size.partition(":")
+        sheet(float(spacing or 0.01), solver or "auto")
     elif name in ("batch-cantilever", "batch-cusick"):
         batch(name.removeprefix("batch-"), int(size or 1), args.repeat)
     elif name == "fit-cantilever":
@@ -152,15 +187,18 @@ def main():
     p.add_argument("--big", action="store_true", help="also a vmapped batch of 64 Cusick drapes")
     p.add_argument("--refinement", action="store_true", help="also Cusick at 2x finer resolution")
     p.add_argument("--seeds", default="0", help="Cusick seeds, comma separated")
+    p.add_argument("--sheets", action="store_true", help="also the 1 m sheet on a sphere at 1 and 0.5 cm (slow)")
     p.add_argument("--only", metavar="ITEM", help="run one item in this process (e.g. cusick, batch-cusick:8)")
     args = p.parse_args()
     if args.only:
         run_item(args.only, args)
         return
-    items = ["cantilever", "elastica", "cusick", "batch-cantilever:1", "batch-cantilever:8",
+    items = ["cantilever", "elastica", "elastica-delaunay", "cusick", "cusick-delaunay", "batch-cantilever:1", "batch-cantilever:8",
              "batch-cantilever:64", "batch-cusick:1", "batch-cusick:8", "fit-cantilever"]
     items += ["batch-cusick:64"] if args.big else []
     items += ["refinement"] if args.refinement else []
+    items += ["sheet:0.01:sparse", "sheet:0.005:sparse"] + (["sheet:0.01:banded"] if args.big else []) \
+        if args.sheets else []
     failed = []
     for item in items:
         command = [sys.executable, __file__, "--only", item, "--repeat", str(args.repeat), "--seeds", args.seeds]
