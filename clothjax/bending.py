@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import abc
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -198,6 +197,20 @@ class AbstractBending(AbstractElements):
         return jnp.stack([bw, 2.0 * jnp.sqrt(bw * bf), bf], -1)
 
     @abc.abstractmethod
+    def _element_energies(self, xe: Float[Array, "E k 3"], fabric: Fabric) -> Float[Array, " E"]:
+        """Energy of every element, J, from the positions of their stencils (E, k, 3), m."""
+
+    def local_energy(self, x, fabric):
+        one = jax.tree.map(lambda leaf: leaf[None], self)
+        return one._element_energies(x[None], fabric)[0]
+
+    def energies(self, x, fabric):
+        return self._element_energies(x[self.index], fabric)
+
+    def energy(self, x, fabric):
+        return jnp.sum(self.energies(x, fabric))
+
+    @abc.abstractmethod
     def hessian_pairs(self, n_particles: int) -> Int[np.ndarray, "M 2"]:
         """The particle pairs (i, j) of the Hessian's entries (host)."""
 
@@ -240,16 +253,6 @@ class Bending(AbstractBending):
         kappa = jnp.einsum("erk,ekc->erc", self.stencil, xe)
         rigidity = self.rigidity @ self.curvature_weights(fabric)  # (E, 3)
         return 0.5 * self.area * jnp.sum(rigidity * jnp.sum(kappa**2, -1), -1)
-
-    def local_energy(self, x, fabric):
-        one = jax.tree.map(lambda leaf: leaf[None], self)
-        return one._element_energies(x[None], fabric)[0]
-
-    def energies(self, x, fabric):
-        return self._element_energies(x[self.index], fabric)
-
-    def energy(self, x, fabric):
-        return jnp.sum(self.energies(x, fabric))
 
     def hessian_pairs(self, n_particles: int) -> np.ndarray:
         return self.stiffness_parts(n_particles)[0]  # the order of `hessian_parts`
@@ -420,16 +423,6 @@ class StructuredBending(AbstractBending):
     def _element_energies(self, xe: Float[Array, "E 6 3"], fabric: Fabric) -> Float[Array, " E"]:
         kappa = jnp.einsum("eak,ekc->eac", self.stencils(fabric), xe)
         return 0.5 * self.area * jnp.einsum("a,eac->e", self.curvature_weights(fabric), kappa**2)
-
-    def local_energy(self, x, fabric):
-        one = jax.tree.map(lambda leaf: leaf[None], self)
-        return one._element_energies(x[None], fabric)[0]
-
-    def energies(self, x, fabric):
-        return self._element_energies(x[self.index], fabric)
-
-    def energy(self, x, fabric):
-        return jnp.sum(self.energies(x, fabric))
 
     def hessian_pairs(self, n_particles: int) -> np.ndarray:
         index = np.asarray(self.index)

@@ -72,6 +72,8 @@ def _parser() -> argparse.ArgumentParser:
     _add_fabric_arguments(drape)
     drape.add_argument("--damping", type=_number, help="damping rate, 1/s (dynamics only)")
     drape.add_argument("--resolution", type=_number, help="particle spacing, m")
+    drape.add_argument("--mesh", choices=["structured", "delaunay"], default="structured",
+                       help="the lab's structured mesh (grid strip, polar disc) or an irregular Delaunay one")
     _add_geometry_arguments(drape)
     drape.add_argument("--seed", type=int, default=0, help="Cusick: symmetry-breaking seed")
 
@@ -140,11 +142,13 @@ def _drape(scene: str, fabric, args, label: str):
     from . import lab
 
     progress = _Progress(label)
+    irregular = getattr(args, "mesh", "structured") == "delaunay"
     if scene == "cantilever":
-        drape = lab.cantilever(fabric, args.length, args.width, args.direction, args.resolution, progress=progress)
+        drape = lab.cantilever(fabric, args.length, args.width, args.direction, args.resolution,
+                               mesh="delaunay" if irregular else "grid", progress=progress)
     else:
         drape = lab.cusick(fabric, args.specimen_diameter, args.support_diameter, args.resolution, args.seed,
-                           progress=progress)
+                           mesh="delaunay" if irregular else "polar", progress=progress)
     drape.positions.block_until_ready()
     progress.done(drape)
     return drape
@@ -164,10 +168,13 @@ def _cmd_drape(args):
     out = Path(args.out)
     _check_output(out)
     fabric = _fabric(args)
+    irregular = args.mesh == "delaunay"
     if args.scene == "cantilever":  # check the geometry before announcing the work
-        lab.cantilever_scene(args.length, args.width, args.direction, args.resolution)
+        lab.cantilever_scene(args.length, args.width, args.direction, args.resolution,
+                             "delaunay" if irregular else "grid")
     else:
-        lab.cusick_scene(args.specimen_diameter, args.support_diameter, args.resolution)
+        lab.cusick_scene(args.specimen_diameter, args.support_diameter, args.resolution, 0.0,
+                         "delaunay" if irregular else "polar")
     print(f"clothjax: {args.scene} drape of {_describe(fabric)}", file=sys.stderr)
     drape = _drape(args.scene, fabric, args, args.scene)
     drape.save(out)

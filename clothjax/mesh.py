@@ -269,23 +269,16 @@ def _check_spacing(spacing, size):
 
 
 # ------------------------------------------------------------------------------ triangulation
-def _polygon(points, name: str) -> np.ndarray:
+def _points(points, name: str, closed: bool) -> np.ndarray:
+    """A polygon (closed) or polyline of (u, v) points, checked."""
+    what, least = ("polygon", 3) if closed else ("polyline", 2)
     p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 3:
-        raise MeshError(f"{name} must be a polygon of at least 3 (u, v) points, shape (M, 2), got {p.shape}")
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < least:
+        raise MeshError(f"{name} must be a {what} of at least {least} (u, v) points, shape (M, 2), got {p.shape}")
     if not np.all(np.isfinite(p)):
         raise MeshError(f"{name} contains NaN or infinite coordinates")
-    if np.allclose(p[0], p[-1]):
+    if closed and np.allclose(p[0], p[-1]):
         p = p[:-1]  # a closed polyline: the last point repeats the first
-    return p
-
-
-def _polyline(points, name: str) -> np.ndarray:
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2:
-        raise MeshError(f"{name} must be a polyline of at least 2 (u, v) points, shape (M, 2), got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise MeshError(f"{name} contains NaN or infinite coordinates")
     return p
 
 
@@ -343,10 +336,10 @@ def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, 
     """
     import triangle as tr
 
-    outer = _polygon(outline, "outline")
+    outer = _points(outline, "outline", closed=True)
     size = float(np.max(np.ptp(outer, axis=0)))
     _check_spacing(spacing, size)
-    loops = [outer] + [_polygon(h, f"hole {k}") for k, h in enumerate(holes)]
+    loops = [outer] + [_points(h, f"hole {k}", closed=True) for k, h in enumerate(holes)]
     for k, loop in enumerate(loops):
         crossing = _self_intersection(loop)
         if crossing is not None:
@@ -361,7 +354,7 @@ def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, 
         edges.append(np.stack([idx, np.roll(idx, -1)], 1))
         offset += len(ring)
     for k, line in enumerate(segments):
-        line = _resample(_polyline(line, f"segment {k}"), spacing, closed=False)
+        line = _resample(_points(line, f"segment {k}", closed=False), spacing, closed=False)
         vertices.append(line)
         idx = offset + np.arange(len(line))
         edges.append(np.stack([idx[:-1], idx[1:]], 1))

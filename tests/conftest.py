@@ -1,3 +1,4 @@
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.integrate import cumulative_trapezoid, solve_bvp
@@ -43,3 +44,15 @@ def heavy_elastica_chord_angle(gamma: float) -> float:
     x = cumulative_trapezoid(np.cos(theta), fine, initial=0.0)
     drop = cumulative_trapezoid(np.sin(theta), fine, initial=0.0)
     return float(np.degrees(np.arctan2(drop[-1], x[-1])))
+
+
+def flat(cloth):
+    """The flat pattern at z = 0: (N, 3) positions."""
+    return jnp.asarray(np.concatenate([cloth.uv, np.zeros((cloth.n_particles, 1))], 1))
+
+
+def rotation(axis, angle):
+    """The rotation matrix about `axis` by `angle` (rad)."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k

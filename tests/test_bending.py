@@ -4,22 +4,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import heavy_elastica_chord_angle
+from conftest import flat, heavy_elastica_chord_angle, rotation
 
 import clothjax as cj
 from clothjax import lab, mesh
 
 FABRIC = cj.Fabric(density=0.2, stretch=(1000.0, 400.0), shear=30.0, bend=(2e-5, 5e-6))
-
-
-def flat(cloth):
-    return jnp.asarray(np.concatenate([cloth.uv, np.zeros((cloth.n_particles, 1))], 1))
-
-
-def rotation(axis, angle):
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
 def irregular(grain=0.0):

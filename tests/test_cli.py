@@ -20,6 +20,7 @@ def run(*args):
     (["drape", "cantilever", "--out", "{d}/x.h5", "--fabric", "tweed"], "unknown fabric"),
     (["drape", "cantilever", "--out", "{d}/x.h5", "--length=-0.1"], "positive length"),
     (["drape", "cusick", "--out", "{d}/x.h5", "--resolution", "0.5"], "too coarse"),
+    (["drape", "cusick", "--out", "{d}/x.h5", "--mesh", "hexagons"], "invalid choice"),
 ])
 def test_bad_arguments_one_line_exit_2_no_file(tmp_path, capsys, args, match):
     args = [a.format(d=tmp_path) for a in args]
@@ -36,6 +37,12 @@ def test_drape_writes_file(tmp_path):
                "--direction", "weft")
     assert proc.returncode == 0, proc.stderr
     assert "chord angle" in proc.stdout and out.exists()
+
+
+def test_drape_on_an_irregular_mesh(tmp_path, capsys):
+    out = tmp_path / "strip.obj"
+    assert main(["drape", "cantilever", "--out", str(out), "--length", "0.03", "--mesh", "delaunay"]) == 0
+    assert "chord angle" in capsys.readouterr().out and out.exists()
 
 
 def test_failed_solve_exit_1(tmp_path, capsys):
