@@ -129,11 +129,10 @@ def gradient_recovery(cloth: Cloth, held: np.ndarray) -> tuple[sp.csr_matrix, np
     af = faces[active]
     e = af[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
     graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    graph = ((graph + graph.T + sp.identity(n, format="csr")) > 0).astype(np.int8).tocsr()
+    graph = ((graph + graph.T + sp.identity(n, format="csr")) > 0).astype(np.int32).tocsr()
     fit = np.nonzero(in_active & ~clamp)[0]
     ring, count = _rows_of(graph, fit)
     small = count < _MIN_PATCH
-    weights = np.zeros((len(fit), 2, 0))
     cond = np.full(len(fit), np.inf)
     if (~small).any():
         w1, c1 = _patch_fits(uv, fit[~small], ring[~small])
