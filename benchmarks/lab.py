@@ -9,7 +9,7 @@
 Items: cantilever and Cusick settle and gradient (Cusick also on an irregular disc,
 `cusick-delaunay`); chord-angle errors against the heavy elastica on the grid and on
 jittered Delaunay strips (`elastica-delaunay[:SEED]`, 5 and 2.5 mm); with --sheets, a 1 m
-cotton sheet pinned on a 30 cm sphere (`sheet:SPACING:SOLVER`, 10⁴ and 4·10⁴ particles); vmapped batches of 1, 8 and 64 fabrics (cantilever; Cusick 1 and 8, 64 with
+cotton sheet pinned on a 30 cm sphere (`sheet:SPACING[:SOLVER[:BENDING]]`, 10⁴ and 4·10⁴ particles); vmapped batches of 1, 8 and 64 fabrics (cantilever; Cusick 1 and 8, 64 with
 --big) with their per-fabric time and throughput relative to one fabric at a time; a full
 fit (a warp strip scan, free bend, from a 2.5x wrong start). Each item runs in its own
 process, so its `peak_rss_mb` is its own peak resident memory (including JAX and its
@@ -61,8 +61,12 @@ def elastica(resolution=None, mesh="grid", mesh_seed=0):
           "chord_angle_error_deg": errors, "max_abs_error_deg": max(abs(e) for e in errors.values())})
 
 
-def sheet(spacing: float, solver: str, gradient: bool = True):
-    """A 1 m × 1 m cotton sheet pinned at its centre on top of a 30 cm-radius sphere."""
+def sheet(spacing: float, solver: str, bending: str = "consistent", gradient: bool = True):
+    """A 1 m × 1 m cotton sheet pinned at its centre on top of a 30 cm-radius sphere.
+
+    Settled once (too long to repeat): `settle_s` runs from the first Newton step to the end,
+    `settle_incl_compile_s` from the call. The gradient is the implicit one of the settled
+    drape (`settle(x0=drape, max_steps=0)`), timed warm. Progress goes to stderr."""
     cotton = cj.named_fabrics()["cotton"]
     cloth = cj.mesh.rectangle(1.0, 1.0, spacing)
     uv = cloth.uv - 0.5
@@ -70,16 +74,32 @@ def sheet(spacing: float, solver: str, gradient: bool = True):
     held = np.linalg.norm(uv, axis=1) < 1e-9
     sphere = cj.Sphere((0.0, 0.0, -0.3 - 5e-4), 0.3)
     t0 = time.perf_counter()
-    scene = cj.Scene.build(cloth, held=held, colliders=(sphere,), solver=solver)
+    scene = cj.Scene.build(cloth, held=held, colliders=(sphere,), solver=solver, bending=bending)
     build_s = time.perf_counter() - t0
-    drape, settle_s, compile_s = timed(lambda: cj.settle(scene, cotton, max_steps=1000), 1)
-    record = {"scene": "sheet-on-sphere", "spacing_m": spacing, "solver": solver, "particles": cloth.n_particles,
+    first = []
+
+    def progress(step, residual, energy, damping):
+        now = time.perf_counter()
+        first.append(now) if not first else None
+        if int(step) % 25 == 0:
+            print(f"  step {int(step)}: residual {float(residual):.3g} N  [{now - t0:.0f} s]", file=sys.stderr,
+                  flush=True)
+
+    t0 = time.perf_counter()
+    drape = jax.block_until_ready(cj.settle(scene, cotton, max_steps=1000, throw=False, progress=progress))
+    total = time.perf_counter() - t0
+    record = {"scene": "sheet-on-sphere", "spacing_m": spacing, "solver": solver, "bending": bending,
+              "particles": cloth.n_particles,
               "layout": type(scene.layout).__name__, "build_s": build_s, "newton_steps": int(drape.steps),
-              "converged": bool(drape.converged), "settle_s": settle_s, "settle_compile_s": compile_s}
+              "converged": bool(drape.converged), "settle_s": time.perf_counter() - first[0] if first else total,
+              "settle_incl_compile_s": total}
     if gradient:
-        grad = jax.grad(lambda b: jnp.mean(cj.settle(scene, cotton.replace(bend=b), max_steps=1000).positions[:, 2]))
+        x_star = drape.positions
+        grad = jax.jit(jax.grad(lambda b: jnp.mean(
+            cj.settle(scene, cotton.replace(bend=b), x_star, max_steps=0, throw=False).positions[:, 2])))
         _, grad_s, grad_compile_s = timed(lambda: grad(cotton.bend), 1)
-        record.update(gradient_s=grad_s, gradient_compile_s=grad_compile_s, gradient_over_settle=grad_s / settle_s)
+        record.update(gradient_s=grad_s, gradient_compile_s=grad_compile_s,
+                      gradient_over_settle=grad_s / record["settle_s"])
     record["peak_rss_mb"] = peak_rss_mb()
     emit(record)
 
@@ -168,9 +188,9 @@ def run_item(item: str, args) -> None:
     elif name in ("cusick", "cusick-delaunay"):
         cusick(args.repeat, seeds=tuple(int(s) for s in args.seeds.split(",")),
                mesh="delaunay" if name == "cusick-delaunay" else "polar")
-    elif name == "sheet":  # sheet:SPACING:SOLVER, e.g. sheet:0.01:sparse
-        spacing, _, solver = size.partition(":")
-        sheet(float(spacing or 0.01), solver or "auto")
+    elif name == "sheet":  # sheet:SPACING[:SOLVER[:BENDING]], e.g. sheet:0.01:sparse:structured
+        spacing, solver, bending = (size.split(":") + ["", "", ""])[:3]
+        sheet(float(spacing or 0.01), solver or "auto", bending or "consistent")
     elif name in ("batch-cantilever", "batch-cusick"):
         batch(name.removeprefix("batch-"), int(size or 1), args.repeat)
     elif name == "fit-cantilever":
