@@ -3,8 +3,8 @@
 `Scene` is the single source of truth that the dynamics (`simulate`) and the equilibrium
 solver (`settle`) read: the spring sets built from the `Cloth`, the particles' start
 positions, which particles are held, colliders, extra springs (seams), gravity, and the
-band structure of the stiffness matrix. Physical parameters live in the `Fabric`, so one
-Scene serves a whole batch of fabrics.
+storage layout of the stiffness matrix (banded or sparse). Physical parameters live in the
+`Fabric`, so one Scene serves a whole batch of fabrics.
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .banded import BandedLayout, band_ordering
-from .sparse import SparseLayout
-from .contact import Collider, Contact
 from .bending import AbstractBending, Bending, StructuredBending
+from .contact import Collider, Contact
 from .elements import AbstractSprings, StretchShear
 from .fabric import GRAVITY, Fabric
 from .mesh import Cloth, MeshError
+from .sparse import SparseLayout
 
 
 BANDED_LIMIT = 2e9
@@ -147,9 +147,10 @@ class Scene(eqx.Module):
         if not np.all(np.isfinite(area) & (area > 0)):
             raise MeshError("area must be positive and finite for every particle")
         stretch_shear = StretchShear.build(cloth, held) if membrane else None
-        if bending not in ("consistent", "structured"):
+        bending_kinds = {"consistent": Bending, "structured": StructuredBending}
+        if bending not in bending_kinds:
             raise ValueError(f"bending must be 'consistent' or 'structured', got {bending!r}")
-        bending = (Bending if bending == "consistent" else StructuredBending).build(cloth, held) if membrane else None
+        bending = bending_kinds[bending].build(cloth, held) if membrane else None
         index_sets = [np.asarray(stretch_shear.index)] if membrane else []
         if membrane:
             bending_pairs = bending.hessian_pairs(n_all)
@@ -264,7 +265,7 @@ class Scene(eqx.Module):
 
     def constant_stiffness(self, fabric: Fabric) -> Float[Array, " size"]:
         """The part of the tangent stiffness that does not depend on the positions (the
-        bending, whose energy is quadratic), banded, N/m."""
+        bending, whose energy is quadratic), in the layout's storage, N/m."""
         flat = self.layout.zeros()
         if self.bending is None:
             return flat
@@ -275,7 +276,7 @@ class Scene(eqx.Module):
                           constant: Float[Array, " size"] | None = None) -> Float[Array, " size"]:
         """Tangent stiffness over the free DOFs (a positive semi-definite approximation of
         the Hessian of the potential energy, see `AbstractElements.tangent_stiffness`),
-        banded, N/m. Pass `constant_stiffness(fabric)` when calling it repeatedly."""
+        in the layout's storage (banded or sparse), N/m. Pass `constant_stiffness(fabric)` when calling it repeatedly."""
         flat = self.constant_stiffness(fabric) if constant is None else constant
         if self.stretch_shear is not None:
             flat = flat.at[self.stretch_shear_slots].add(self.stretch_shear.tangent_stiffness(x, fabric))
