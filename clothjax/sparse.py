@@ -25,6 +25,7 @@ with the wrong matrix). Like the banded solver, it is never differentiated and w
 from __future__ import annotations
 
 import threading
+import weakref
 
 import equinox as eqx
 import jax
@@ -104,14 +105,17 @@ class _Pattern:
             return np.asarray(x).reshape(b.shape)
 
 
-_PATTERNS: dict = {}
+# weak: a pattern (and its factors) lives as long as a scene or a compiled solver holds it
+_PATTERNS: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 
 
 def _intern(n: int, indptr: np.ndarray, indices: np.ndarray) -> _Pattern:
     key = (n, indptr.tobytes(), indices.tobytes())
-    if key not in _PATTERNS:
-        _PATTERNS[key] = _Pattern(n, indptr, indices)
-    return _PATTERNS[key]
+    pattern = _PATTERNS.get(key)
+    if pattern is None:
+        pattern = _Pattern(n, indptr, indices)
+        _PATTERNS[key] = pattern
+    return pattern
 
 
 class SparseLayout(eqx.Module):
