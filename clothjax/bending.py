@@ -305,15 +305,15 @@ class Bending(AbstractBending):
         curvature = (d @ g).tocsr()
         tri_index, tri_stencil = _pad(curvature, 3)
         tri_rigidity = np.broadcast_to(np.eye(3), (E, 3, 3))
-        tri_area = 0.5 * np.abs(np.linalg.det(np.stack([uv[tri[:, 1]] - uv[tri[:, 0]], uv[tri[:, 2]] - uv[tri[:, 0]]], -1)))
+        tri_area = cloth.face_areas()[keep]
 
         # edge consistency: edges of moving triangles, except those between two held particles
         e = np.sort(tri[:, [[1, 2], [2, 0], [0, 1]]].reshape(-1, 2), 1)
         key = e[:, 0].astype(np.int64) * n + e[:, 1]
         unique, inverse = np.unique(key, return_inverse=True)
         e_area = np.bincount(inverse, np.repeat(tri_area / 3, 3))
-        e_grain = np.bincount(inverse, np.repeat(np.exp(2j * cloth.grain[keep]), 3).real) \
-            + 1j * np.bincount(inverse, np.repeat(np.exp(2j * cloth.grain[keep]), 3).imag)
+        turn = np.repeat(np.exp(2j * cloth.grain[keep]), 3)  # grain as a direction (mod π)
+        e_grain = np.bincount(inverse, turn.real) + 1j * np.bincount(inverse, turn.imag)
         i, j = unique // n, unique % n
         moving = ~(held[i] & held[j])
         i, j, e_area, e_grain = i[moving], j[moving], e_area[moving], e_grain[moving]
