@@ -179,10 +179,15 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             e_new, g_new = value_and_grad(q_new, params)
             predicted = -(t * slope + 0.5 * t * t * curvature)
             ratio = (e - e_new) / jnp.where(predicted > 0, predicted, 1.0)
-            # Near convergence energy changes are below round-off: judge by the force.
+            # Near convergence energy changes may be below round-off: then judge by the force
+            # (its 2-norm: an inexact Newton step need not lower every particle's force), or
+            # by an energy drop that matches the model's (noise would not). Judging by the
+            # largest force alone rejected good steps and crawled: a 2,601-particle sheet
+            # took 130 of its 393 steps to go from 4·10⁻⁷ N to the 2·10⁻⁹ N tolerance.
             tiny = jnp.abs(predicted) <= 1e-12 * (jnp.abs(e) + 1e-300)
-            better = jnp.max(jnp.abs(g_new)) < jnp.max(jnp.abs(g))
-            accept = (slope < 0) & jnp.isfinite(e_new) & (((e_new < e) & ~tiny) | (tiny & better))
+            better = jnp.linalg.norm(g_new) < jnp.linalg.norm(g)
+            measured = (e_new < e) & (jnp.abs(ratio - 1.0) < 0.5)
+            accept = (slope < 0) & jnp.isfinite(e_new) & (((e_new < e) & ~tiny) | (tiny & (better | measured)))
             q = jnp.where(accept, q_new, q)
             e = jnp.where(accept, e_new, e)
             g = jnp.where(accept, g_new, g)
