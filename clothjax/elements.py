@@ -75,8 +75,9 @@ def _stretch_hessian(d: Float[Array, "3"], rest: Float[Array, ""]) -> Float[Arra
 
     The exact Hessian is n nᵀ + (1 − rest/|d|)(I − n nᵀ): the transverse term stiffens a
     stretched spring (kept) and is negative for a compressed one (dropped, as it makes the
-    tangent stiffness indefinite and a compressed cloth buckles instead)."""
-    length = jnp.linalg.norm(d)
+    tangent stiffness indefinite and a compressed cloth buckles instead). A zero-length
+    spring (rest = 0, a seam) has the Hessian I, also where its ends meet."""
+    length = _spring_lengths(d)
     n = d / length
     outer = jnp.outer(n, n)
     return outer + jnp.maximum(1.0 - rest / length, 0.0) * (jnp.eye(3) - outer)
@@ -152,8 +153,12 @@ def _spring_lengths(dx):
 
 def _spring_energy(dx, stiffness, rest):
     """Σ ½k(|Δx| − l₀)² over a batch of springs, J; dx is the three components of Δx
-    (arrays of one shape: element-wise code that vectorises, whatever the layout)."""
-    return jnp.sum(0.5 * stiffness * (_spring_lengths(dx) - rest) ** 2)
+    (arrays of one shape: element-wise code that vectorises, whatever the layout).
+
+    A zero-length spring (a seam, l₀ = 0) is written ½k|Δx|²: smooth, with finite
+    derivatives of every order where its ends meet (|Δx| is not differentiable there)."""
+    stretch = jnp.where(rest > 0, (_spring_lengths(dx) - rest) ** 2, _dot(dx, dx))
+    return jnp.sum(0.5 * stiffness * stretch)
 
 
 def _dot(a, b):
@@ -247,8 +252,7 @@ class Springs(AbstractSprings):
         self.damping = jnp.broadcast_to(jnp.asarray(damping, dtype=float), (n,))
 
     def local_energy(self, x, fabric):
-        length = jnp.linalg.norm(x[1] - x[0])
-        return 0.5 * self.stiffness * (length - self.rest) ** 2
+        return _spring_energy(x[1] - x[0], self.stiffness, self.rest)
 
     def tangent_stiffness(self, x, fabric):
         def one(element, xe):

@@ -314,7 +314,7 @@ def _self_intersection(p: np.ndarray) -> tuple[int, int] | None:
 
 
 def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, grain: float = 0.0,
-                min_angle: float = 30.0) -> Cloth:
+                min_angle: float = 30.0, keep_outline: bool = False) -> Cloth:
     """A constrained quality triangulation of a flat pattern piece (Shewchuk's Triangle).
 
     Args:
@@ -330,6 +330,10 @@ def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, 
             jittered ones to test a scheme on irregular meshes).
         grain: warp direction in the (u, v) plane, radians.
         min_angle: smallest triangle angle Triangle guarantees, degrees (≤ 33).
+        keep_outline: use the outline's points as given, without splitting its sides, and
+            keep them as the first particles in order (a sewing pattern's stitched edges,
+            sampled to match their partners). Triangle then cannot improve triangles at
+            the outline, so its points should be about `spacing` apart.
 
     Triangle is free for research and non-commercial use; commercial use needs a licence
     from its author (see the `triangle` package).
@@ -347,8 +351,8 @@ def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, 
             raise MeshError(f"the {what} intersects itself (edges {crossing[0]} and {crossing[1]})")
     vertices, edges = [], []
     offset = 0
-    for loop in loops:
-        ring = _resample(loop, spacing, closed=True)
+    for k, loop in enumerate(loops):
+        ring = loop if (keep_outline and k == 0) else _resample(loop, spacing, closed=True)
         vertices.append(ring)
         idx = offset + np.arange(len(ring))
         edges.append(np.stack([idx, np.roll(idx, -1)], 1))
@@ -388,6 +392,8 @@ def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, 
         options = f"pq{float(min_angle):.4f}a{max_area:.15f}"  # Triangle reads no exponents
     else:
         options = "p"
+    if keep_outline:
+        options += "Y"  # no Steiner points on the segments
     result = tr.triangulate(data, options + "Q")
     if "triangles" not in result or len(result["triangles"]) == 0:
         raise MeshError("the outline encloses no area to triangulate")

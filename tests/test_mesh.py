@@ -79,6 +79,18 @@ def test_triangulate_given_points_keeps_them():
     np.testing.assert_allclose(c.face_areas().sum(), 0.005, rtol=1e-12)
 
 
+def test_triangulate_can_keep_the_outline_as_given():
+    """keep_outline: the outline's points are the first particles, in order, and the boundary
+    has no others (a stitched edge keeps the points matched to its partner's)."""
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    ring = np.stack([0.1 * np.cos(t) * (1 + 0.2 * np.cos(3 * t)), 0.07 * np.sin(t)], 1)
+    c = mesh.triangulate(ring, 0.012, keep_outline=True)
+    np.testing.assert_array_equal(c.uv[: len(ring)], ring)
+    (loop,) = c.boundary_loops()
+    assert sorted(loop.tolist()) == list(range(len(ring)))
+    assert c.n_particles > len(ring)  # and an interior
+
+
 @pytest.mark.parametrize("outline, spacing, message", [
     ([[0, 0], [1, 1], [1, 0], [0, 1]], 0.1, "intersects itself"),
     ([[0, 0], [1, 0]], 0.1, "at least 3"),

@@ -116,3 +116,20 @@ def test_spring_force_jacobian_matches_finite_differences():
             shifted = lambda e: f(*[q + e * u if j == i else q for j, q in enumerate(params)])
             fd = jnp.vdot(w, (shifted(eps) - shifted(-eps)) / (2 * eps))
             np.testing.assert_allclose(jnp.vdot(cotangents[i], u), fd, rtol=1e-6, atol=1e-6)
+
+
+def test_zero_length_springs_are_smooth_where_their_ends_meet():
+    """A seam spring (rest length 0) is ½k|Δx|²: finite force, Hessian kI ⊗ [[1, −1], [−1, 1]],
+    and a tangent stiffness equal to it, also with both ends at one point."""
+    seam = cj.Springs([[0, 1]], 0.0, 40.0)
+    d = jnp.array([0.3, -0.2, 0.5])
+    for x in (jnp.zeros((2, 3)), jnp.stack([jnp.zeros(3), d])):
+        energy = lambda y: seam.energy(y.reshape(2, 3), None)
+        assert float(energy(x.reshape(-1))) == pytest.approx(20.0 * float(jnp.sum((x[1] - x[0]) ** 2)))
+        np.testing.assert_allclose(jax.grad(energy)(x.reshape(-1)).reshape(2, 3),
+                                   40.0 * jnp.stack([x[0] - x[1], x[1] - x[0]]), atol=1e-12)
+        expected = 40.0 * np.kron(np.array([[1.0, -1.0], [-1.0, 1.0]]), np.eye(3))
+        np.testing.assert_allclose(jax.hessian(energy)(x.reshape(-1)), expected, atol=1e-9)
+        np.testing.assert_allclose(seam.tangent_stiffness(x, None)[0], expected, atol=1e-9)
+        np.testing.assert_allclose(seam.forces(x, jnp.zeros_like(x)), -jax.grad(energy)(x.reshape(-1)).reshape(2, 3),
+                                   atol=1e-12)

@@ -1,0 +1,19 @@
+"""The seed paper's garment system: sewing patterns, their meshes, and sewing them.
+
+Data flows one way: `Pattern` (panels, stitches; read from GarmentCode files) →
+`mesh_pattern` (a `GarmentMesh`: particles matched along the stitches) → `garment_scene`
+(a `Scene` with the seams as zero-length springs) → `settle` / `simulate` → `Drape`.
+A pattern never knows about particles; a scene never knows about patterns.
+"""
+
+from .garmentcode import from_spec, read_garmentcode, to_spec, write_garmentcode
+from .meshing import GarmentMesh, mesh_pattern
+from .pattern import (Arc, CubicBezier, Edge, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
+                      Stitch, dart)
+from .sew import SEAM_STIFFNESS, garment_scene, seam_springs
+
+__all__ = [
+    "Arc", "CubicBezier", "Edge", "GarmentMesh", "Line", "Panel", "Pattern", "PatternError", "QuadraticBezier",
+    "SEAM_STIFFNESS", "SeamSide", "Stitch", "dart", "from_spec", "garment_scene", "mesh_pattern",
+    "read_garmentcode", "seam_springs", "to_spec", "write_garmentcode",
+]

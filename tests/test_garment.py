@@ -1,0 +1,234 @@
+"""Sewing patterns: edges, GarmentCode files, meshing matched along stitches, sewing."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import clothjax as cj
+from clothjax import garment as G
+
+DATA = Path(__file__).parent / "data" / "garmentcode"
+
+
+def rectangle_panel(width, height, **placement):
+    corners = [(0, 0), (width, 0), (width, height), (0, height)]
+    return G.Panel(tuple(G.Line(corners[k], corners[(k + 1) % 4]) for k in range(4)), **placement)
+
+
+# ------------------------------------------------------------------------------ edges
+def test_edge_lengths_and_arc_length_sampling():
+    line = G.Line((0, 0), (3, 4))
+    assert line.length == pytest.approx(5.0)
+    # a quadratic whose control point is on the chord's midpoint is the chord
+    assert G.QuadraticBezier((0, 0), (2, 0), (1, 0)).length == pytest.approx(2.0, rel=1e-9)
+    # a cubic approximating a quarter circle (k = 0.5523) is within 0.03 % of its length
+    k = 4 / 3 * (math.sqrt(2) - 1)
+    quarter = G.CubicBezier((1, 0), (0, 1), [(1, k), (k, 1)])
+    assert quarter.length == pytest.approx(math.pi / 2, rel=3e-4)
+    p = quarter.at_lengths(np.linspace(0, 1, 9))
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    assert np.ptp(steps) < 1e-3 * steps.mean()  # even in arc length, not in the parameter
+    # reversing keeps the curve
+    back = quarter.reversed()
+    np.testing.assert_allclose(back.points(np.array([0.25]))[0], quarter.points(np.array([0.75]))[0], atol=1e-12)
+
+
+@pytest.mark.parametrize("large_arc", [False, True])
+@pytest.mark.parametrize("bulge_right", [False, True])
+def test_arc_follows_svg_flags(large_arc, bulge_right):
+    arc = G.Arc((0, 0), (2, 0), 2.0, large_arc=large_arc, bulge_right=bulge_right)
+    p = arc.points(np.linspace(0, 1, 33))
+    np.testing.assert_allclose(np.linalg.norm(p - arc.centre, axis=1), 2.0, atol=1e-12)
+    np.testing.assert_allclose(p[[0, -1]], [[0, 0], [2, 0]], atol=1e-12)
+    middle = p[16]
+    assert (middle[1] < 0) == bulge_right  # right of start → end (+u) is −v
+    small = 2 * math.asin(0.5)
+    assert arc.length == pytest.approx(2.0 * (2 * math.pi - small if large_arc else small))
+    np.testing.assert_allclose(arc.reversed().points(np.array([0.3]))[0], arc.points(np.array([0.7]))[0], atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ GarmentCode files
+def test_reads_garmentcode_flare_skirt_in_z_up_metres():
+    p = G.read_garmentcode(DATA / "flare_skirt_specification.json")
+    assert p.name == "flare_skirt"
+    assert list(p.panels) == ["wb_back", "skirt_back", "skirt_front", "wb_front"]
+    assert len(p.stitches) == 6 and not p.darts
+    front = p.panels["skirt_front"]
+    hem, waist = front.edges[1], front.edges[3]
+    assert isinstance(hem, G.Arc) and isinstance(waist, G.Arc)
+    # a circle-skirt sector: hem and waist arcs are concentric, both sweep 135°
+    np.testing.assert_allclose(hem.centre, waist.centre, atol=1e-9)
+    np.testing.assert_allclose(hem.centre, [0.16, 0.06849], atol=2e-5)
+    assert abs(math.degrees(hem.sweep)) == pytest.approx(135.0, abs=0.01)
+    assert waist.length == pytest.approx(0.4217, abs=1e-4)
+    # placed around the body: y-up cm (x, y, z) → z-up m (x, −z, y); the front faces −y
+    np.testing.assert_allclose(front.translation, [-0.16533921975290742, -0.175, 1.0434806298093756])
+    assert front.place(front.outline()).mean(0)[1] < 0 < p.panels["skirt_back"].place(
+        p.panels["skirt_back"].outline()).mean(0)[1]
+    # the waistband sits above the skirt
+    assert p.panels["wb_front"].translation[2] > front.translation[2]
+
+
+def test_reads_curves_darts_and_right_wrong_stitches():
+    dress = G.read_garmentcode(DATA / "dress_pencil_specification.json")
+    assert len(dress.darts) == 4 and {d.a.panel for d in dress.darts} == {"skirt_back"}
+    kinds = {type(e).__name__ for panel in dress.panels.values() for e in panel.edges}
+    assert {"Line", "QuadraticBezier", "CubicBezier"} <= kinds
+    lapel = G.read_garmentcode(DATA / "standing_lapel_specification.json")
+    assert sum(not s.reverse for s in lapel.stitches) == 2  # the two "right_wrong" stitches
+    legacy = G.read_garmentcode(DATA / "skirt_2_panels.json")  # curvature as a bare control point
+    assert any(isinstance(e, G.QuadraticBezier) for panel in legacy.panels.values() for e in panel.edges)
+    # the relative control point: (x, y) along and to the left of the chord, in chord lengths
+    spec = json.loads((DATA / "dress_pencil_specification.json").read_text())
+    raw = spec["pattern"]["panels"]["right_ftorso"]
+    x, y = raw["edges"][1]["curvature"]["params"][0]
+    s, e = (np.asarray(raw["vertices"][i]) / 100 for i in raw["edges"][1]["endpoints"])
+    d = e - s
+    np.testing.assert_allclose(dress.panels["right_ftorso"].edges[1].control, s + x * d + y * np.array([-d[1], d[0]]))
+
+
+def test_garmentcode_round_trip(tmp_path):
+    p = G.read_garmentcode(DATA / "dress_pencil_specification.json")
+    turn = np.array([[0.0, -1.0, 0.0], [0.6, 0.0, -0.8], [0.8, 0.0, 0.6]])  # about two axes at once
+    panels = dict(p.panels)
+    first = next(iter(panels))
+    panels[first] = G.Panel(panels[first].edges, turn, panels[first].translation, grain=math.radians(45),
+                            fabric="lining", label="body")
+    stitches = p.stitches + (G.Stitch(G.SeamSide("skirt_front", 0, 0.0, 0.5), G.SeamSide("skirt_front", 9, 0.5, 1.0),
+                                      reverse=False),)
+    edited = G.Pattern(panels, stitches, name="edited")
+    path = G.write_garmentcode(edited, tmp_path / "edited.json")
+    assert [f.name for f in tmp_path.iterdir()] == ["edited.json"]  # no temporary left behind
+    back = G.read_garmentcode(path, validate=False)
+    assert back.name == "edited" and list(back.panels) == list(edited.panels)
+    for name, panel in edited.panels.items():
+        other = back.panels[name]
+        np.testing.assert_allclose(other.rotation, panel.rotation, atol=1e-12)
+        np.testing.assert_allclose(other.translation, panel.translation, atol=1e-12)
+        assert (other.grain, other.fabric, other.label) == pytest.approx((panel.grain, panel.fabric, panel.label))
+        for e0, e1 in zip(panel.edges, other.edges):
+            assert type(e0) is type(e1) and e0.label == e1.label
+            t = np.linspace(0, 1, 7)
+            np.testing.assert_allclose(e1.points(t), e0.points(t), atol=1e-12)
+    assert back.stitches == edited.stitches
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s["pattern"]["stitches"][0][0].update(panel="sleeve"), "stitch 0: unknown panel 'sleeve'"),
+    (lambda s: s["pattern"]["stitches"][1][1].update(edge=9), "panel 'skirt_back' has edges 0–3, not 9"),
+    (lambda s: s["pattern"]["stitches"].append([{"panel": "skirt_front", "edge": 0}, {"panel": "wb_back", "edge": 1}]),
+     "stitches 0 and 6 both sew 'skirt_front' edge 0"),
+    (lambda s: s["pattern"]["stitches"].append([{"panel": "skirt_front", "edge": 1}, {"panel": "wb_back", "edge": 0}]),
+     "differ by more than 30 %"),
+    (lambda s: s["pattern"]["panels"]["wb_back"]["vertices"].__setitem__(1, [-3.0, -6.0]), "intersects itself"),
+    (lambda s: s["pattern"]["panels"]["wb_back"]["edges"][2].update(endpoints=[2, 7]), "index past"),
+    (lambda s: s["pattern"]["panels"]["wb_back"]["edges"][1].update(curvature={"type": "spline", "params": []}),
+     "unknown curvature type 'spline'"),
+    (lambda s: s["properties"].update(units_in_meter=-1), "units_in_meter must be a positive number"),
+    (lambda s: s["pattern"]["panels"]["wb_back"].update(translation=[0, float("nan"), 0]), "must be finite"),
+])
+def test_bad_patterns_name_what_is_wrong(tmp_path, edit, message):
+    spec = json.loads((DATA / "flare_skirt_specification.json").read_text())
+    edit(spec)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(spec))
+    with pytest.raises(G.PatternError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        G.read_garmentcode(path)
+
+
+def test_unreadable_files_give_one_line(tmp_path):
+    with pytest.raises(G.PatternError, match="no such file"):
+        G.read_garmentcode(tmp_path / "missing.json")
+    (tmp_path / "broken.json").write_text('{"pattern": ')
+    with pytest.raises(G.PatternError, match="not a readable JSON file"):
+        G.read_garmentcode(tmp_path / "broken.json")
+    (tmp_path / "other.json").write_text('{"vertices": []}')
+    with pytest.raises(G.PatternError, match="not a GarmentCode specification"):
+        G.read_garmentcode(tmp_path / "other.json")
+
+
+def test_open_outline_is_rejected():
+    edges = (G.Line((0, 0), (1, 0)), G.Line((1, 0), (1, 1)), G.Line((1, 1), (0, 0.9)))
+    with pytest.raises(G.PatternError, match="panel 'p': edge 2 ends .* away from where edge 0 starts"):
+        G.Pattern({"p": G.Panel(edges)}).validate()
+
+
+# ------------------------------------------------------------------------------ meshing
+@pytest.mark.parametrize("spacing", [0.03, 0.02])
+def test_mesh_matches_particles_along_every_stitch(spacing):
+    p = G.read_garmentcode(DATA / "dress_pencil_specification.json")
+    m = G.mesh_pattern(p, spacing)
+    assert m.cloth.n_particles == len(m.positions) == len(m.panel)
+    assert len(m.cloth.boundary_loops()) == len(p.panels)  # every panel one piece, no holes
+    for k, st in enumerate(p.stitches):
+        pairs = m.seams[m.stitch == k]
+        a, b = m.cloth.uv[pairs[:, 0]], m.cloth.uv[pairs[:, 1]]
+        ea, eb = p.edge(st.a), p.edge(st.b)
+        tip = st.is_dart and np.allclose(ea.end, eb.start)  # a dart's tip is one particle: no pair
+        n = len(pairs) - 1 + tip  # segments along the stitch
+        assert n >= math.ceil(max(p.side_length(st.a), p.side_length(st.b)) / spacing - 1e-9)
+        # pair j sits at the same fraction of arc length along both edges (b reversed)
+        f = np.arange(len(pairs)) / n
+        np.testing.assert_allclose(a, ea.at_lengths(f), atol=1e-9)
+        np.testing.assert_allclose(b, eb.at_lengths(1 - f if st.reverse else f), atol=1e-9)
+        # the seam lengths the pairs stand for (trapezoid weights) add up to the stitch's mean length
+        mean = 0.5 * (p.side_length(st.a) + p.side_length(st.b))
+        assert m.seam_length[m.stitch == k].sum() == pytest.approx(mean * (1 - 0.5 * tip / n), rel=1e-12)
+
+
+def test_partial_stitch_and_outline_kept():
+    a = rectangle_panel(0.2, 0.1)
+    b = rectangle_panel(0.1, 0.1, translation=(0.0, 0.0, 0.05))
+    p = G.Pattern({"a": a, "b": b}, (G.Stitch(G.SeamSide("a", 0, 0.25, 0.75), G.SeamSide("b", 2)),))
+    m = G.mesh_pattern(p, 0.02)
+    pairs = m.seams
+    assert len(pairs) == 6  # 10 cm at 2 cm: 5 segments, 6 matched points
+    np.testing.assert_allclose(m.cloth.uv[pairs[:, 0], 0], np.linspace(0.05, 0.15, 6), atol=1e-12)
+    np.testing.assert_allclose(m.cloth.uv[pairs[:, 1], 0], np.linspace(0.0, 0.1, 6), atol=1e-12)  # b's edge 2 runs −u
+    np.testing.assert_allclose(m.positions[m.panel == 1][:, 2], 0.05)
+
+
+# ------------------------------------------------------------------------------ sewing
+def test_two_panels_sew_into_a_tube(cotton):
+    """Two flat 20 × 10 cm panels, 6 cm apart, sewn along both short sides: the seams close
+    (the gap within the penalty's f/k) and the cloth becomes a tube of the panels' girth
+    (without a body or gravity, a flat one: its section's hull is still 2 × 20 cm round)."""
+    w, h, gap = 0.2, 0.1, 0.06
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # stand the panels up (u → x, v → z)
+    front = rectangle_panel(w, h, rotation=turn, translation=(0.0, -gap / 2, 0.0))
+    back = rectangle_panel(w, h, rotation=turn, translation=(0.0, gap / 2, 0.0))
+    # front edge 1 (u = w, going up) to back edge 1, front edge 3 (u = 0, going down) to back edge 3
+    seams = (G.Stitch(G.SeamSide("front", 1), G.SeamSide("back", 1), reverse=False),
+             G.Stitch(G.SeamSide("front", 3), G.SeamSide("back", 3), reverse=False))
+    m = G.mesh_pattern(G.Pattern({"front": front, "back": back}, seams), 0.02)
+    np.testing.assert_allclose(m.seam_gaps(m.positions), gap)
+    scene = G.garment_scene(m, gravity=(0.0, 0.0, 0.0), seam_stiffness=1e5)
+    drape = cj.settle(scene, cotton, max_steps=600)
+    x = np.asarray(drape.positions)
+    assert m.seam_gaps(x).max() < 5e-4
+    # the girth of the mid-height section: twice the panel width (the membrane barely stretches)
+    from scipy.spatial import ConvexHull
+
+    section = x[np.abs(m.cloth.uv[:, 1] - h / 2) < 0.01][:, :2]
+    assert ConvexHull(section).area == pytest.approx(2 * w, rel=0.05)  # a 2D hull's "area" is its perimeter
+
+
+def test_a_dart_closes_and_shapes_the_panel(cotton):
+    """A 20 × 15 cm panel with a 4 cm-wide, 8 cm-deep dart cut into its top edge: sewing the
+    legs closes the wedge, and the panel bulges out of its plane (a cone at the tip). Flat is
+    an equilibrium too (the dart's pull lies in the plane): a 1 mm bump starts the bulge."""
+    corners = [(0, 0), (0.2, 0), (0.2, 0.15), (0.12, 0.15), (0.1, 0.07), (0.08, 0.15), (0, 0.15)]
+    edges = tuple(G.Line(corners[k], corners[(k + 1) % len(corners)]) for k in range(len(corners)))
+    p = G.Pattern({"skirt": G.Panel(edges)}, (G.dart("skirt", 3, 4),))
+    assert len(p.darts) == 1
+    m = G.mesh_pattern(p, 0.01)
+    assert m.seam_gaps(m.positions).max() == pytest.approx(0.04)
+    bump = m.positions.copy()
+    bump[:, 2] = 1e-3 * np.exp(-np.sum((m.cloth.uv - [0.1, 0.1]) ** 2, axis=1) / 0.05**2)
+    drape = cj.settle(G.garment_scene(m, gravity=(0.0, 0.0, 0.0), seam_stiffness=1e5), cotton, bump, max_steps=600)
+    x = np.asarray(drape.positions)
+    assert m.seam_gaps(x).max() < 1e-3
+    assert np.ptp(x[:, 2]) > 1e-2  # no longer flat
