@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..mesh import Cloth, triangulate
-from .pattern import Pattern, PatternError, SeamSide
+from .pattern import SEAM_EASE, Pattern, PatternError, SeamSide
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,12 +55,14 @@ def _segments(length: float, spacing: float) -> int:
     return max(1, int(math.ceil(length / spacing - 1e-9)))
 
 
-def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 30.0) -> GarmentMesh:
+def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 30.0,
+                 length_tolerance: float = SEAM_EASE) -> GarmentMesh:
     """Mesh every panel of the pattern with particles about `spacing` (m) apart, matched
-    one to one along every stitch.
+    one to one along every stitch; triangles have no angle below `min_angle` (degrees).
 
-    Raises `PatternError` if the pattern does not validate, `MeshError` for a bad spacing."""
-    pattern.validate()
+    Raises `PatternError` if the pattern does not validate (`Pattern.validate` with
+    `length_tolerance`) or the spacing is not a positive length."""
+    pattern.validate(length_tolerance)
     if not (np.isfinite(spacing) and spacing > 0):
         raise PatternError(f"spacing must be a positive length in metres, got {spacing}")
     # For each (panel, edge): the breaks of its stitched stretches and their point counts.
