@@ -117,3 +117,21 @@ def test_fit_bad_free(tmp_path, capsys, strip_scan):
     code = main(["fit", "cantilever", "--target", str(strip_scan), "--free", "bend,colour",
                  "--out", str(tmp_path / "f.h5")])
     assert code == 2 and "unknown parameter 'colour'" in capsys.readouterr().err
+
+
+def test_the_simulator_never_imports_fitting():
+    """`fit` and `demo` come from the fitting package through the "clothjax.commands" entry
+    points; no module of clothjax imports fitting (the data flows one way)."""
+    import ast
+    from pathlib import Path
+
+    import clothjax
+    from clothjax import cli
+
+    for path in Path(clothjax.__file__).parent.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
+            assert not any(n.split(".")[0] == "fitting" for n in names), f"{path.name} imports fitting"
+    commands = cli._parser()._subparsers._group_actions[0].choices
+    assert {"drape", "fabrics", "fit", "demo"} <= set(commands)

@@ -1,0 +1,167 @@
+"""The `clothjax fit` and `clothjax demo` subcommands: calibration from the shell.
+
+Registered with the `clothjax` command through the entry-point group "clothjax.commands"
+(see `clothjax.cli`), so that the simulator never imports the fitting package. Thin like
+the rest of the command: parses, calls `fitting`, reports; same exit statuses (2 bad input,
+1 failed simulation, 3 a fit that did not converge, 130 interrupted with its checkpoint kept).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from clothjax.cli import (UsageError, add_fabric_arguments, add_geometry_arguments, describe, fabric_from_args,
+                          number)
+
+
+def register(sub) -> None:
+    """Add `fit` and `demo` to the `clothjax` command's subparsers."""
+    fit = sub.add_parser("fit", help="calibrate a fabric to a measured drape (writes .h5 + .png report)")
+    fit.add_argument("scene", choices=["cantilever", "cusick"])
+    fit.add_argument("--target", required=True,
+                     help="measurement: scan (.ply .obj .stl .xyz .csv .h5, m) or Cusick shadow "
+                          "(radii .csv/.h5, or an image with --pixel-size)")
+    fit.add_argument("--out", required=True, help="fit result, .h5 (the report goes next to it as .png)")
+    fit.add_argument("--free", default="bend", help="parameters to fit, comma-separated (default bend): "
+                     "density, stretch, stretch_warp, stretch_weft, shear, bend, bend_warp, bend_weft")
+    add_fabric_arguments(fit)
+    add_geometry_arguments(fit)
+    fit.add_argument("--pixel-size", type=number, help="shadow image: m per pixel")
+    fit.add_argument("--noise", type=number, default=5e-4, help="measurement noise, m (default 0.5 mm)")
+    fit.add_argument("--starts", type=int, default=1, help="multi-start: number of start points")
+    fit.add_argument("--maxiter", type=int, default=40, help="BFGS iterations at most")
+    fit.add_argument("--resume", action="store_true", help="continue an interrupted fit from its checkpoint")
+    fit.set_defaults(handler=_cmd_fit)
+
+    demo = sub.add_parser("demo", help="the main job on a built-in default: calibrate the example fabric")
+    demo.add_argument("--out-dir", default="clothjax-demo", help="folder for the results")
+    demo.set_defaults(handler=_cmd_demo)
+
+
+class _FitProgress:
+    """One line per loss evaluation on stderr."""
+
+    def __init__(self, free):
+        self.free, self.start = free, time.perf_counter()
+
+    def __call__(self, record):
+        values = ", ".join(f"{k.split('_N')[0].split('_kg')[0]} {v:.4g}" for k, v in record.items()
+                           if any(k.startswith(f.split("_")[0]) for f in self.free) and k != "loss")
+        loss = record["loss"]
+        loss = "drape did not settle" if loss >= 1e12 else f"loss {loss:.5g}"
+        print(f"  eval {record['eval']:3d}: {loss}; {values}  [{time.perf_counter() - self.start:.0f} s]",
+              file=sys.stderr, flush=True)
+
+
+def _run_interruptible(fn):
+    """Run fn(should_stop) in a worker thread; SIGINT/SIGTERM ask it to stop at the next
+    evaluation (JAX computations cannot be interrupted from the main thread otherwise)."""
+    import signal
+    import threading
+
+    stop = threading.Event()
+    outcome = {}
+
+    def work():
+        try:
+            outcome["value"] = fn(stop.is_set)
+        except BaseException as e:  # re-raised in the main thread
+            outcome["error"] = e
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in handlers:
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        worker = threading.Thread(target=work, daemon=True)
+        worker.start()
+        while worker.is_alive():
+            worker.join(0.2)
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
+def _fit_outputs(out: Path) -> tuple[Path, Path]:
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise UsageError(f"the fit result is written as HDF5: --out must end in .h5, got {out}")
+    if not out.parent.is_dir():
+        raise UsageError(f"output folder {out.parent} does not exist")
+    return out.with_suffix(".png"), out.with_name(out.stem + ".checkpoint.h5")
+
+
+def _run_fit(measurements, fabric, free, out: Path, resume=False, **options) -> int:
+    from . import fit_joint, parameters
+
+    report, checkpoint = _fit_outputs(out)
+    free = parameters.check_free(free)
+    print(f"clothjax: fitting {', '.join(free)}, starting from {describe(fabric)}", file=sys.stderr)
+    result = _run_interruptible(lambda should_stop: fit_joint(
+        measurements, fabric=fabric, free=free, progress=_FitProgress(free),
+        checkpoint=checkpoint, resume=resume, should_stop=should_stop, **options))
+    result.save(out)
+    result.report(report)
+    checkpoint.unlink(missing_ok=True)
+    print(result.summary())
+    print(f"wrote {out} and {report}")
+    if not result.converged:
+        print(f"clothjax: warning: the fit {result.message}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _cmd_fit(args) -> int:
+    from . import check_units, load_target, parameters
+
+    out = Path(args.out)
+    _fit_outputs(out)
+    parameters.check_free(args.free)
+    kwargs = {"noise": args.noise}
+    if args.scene == "cantilever":
+        kwargs.update(length=args.length, width=args.width, direction=args.direction)
+    else:
+        kwargs.update(specimen_diameter=args.specimen_diameter, support_diameter=args.support_diameter)
+        if args.pixel_size is not None:
+            kwargs["pixel_size"] = args.pixel_size
+    target = load_target(args.target, pixel_size=args.pixel_size)
+    # fail on the measurement before announcing any work
+    scale = args.length if args.scene == "cantilever" else args.specimen_diameter / 2
+    check_units(target, scale, what=f"the {args.scene} scene")
+    return _run_fit([(args.scene, target, kwargs)], fabric_from_args(args), args.free, out, resume=args.resume,
+                    starts=args.starts, maxiter=args.maxiter)
+
+
+DEMO_FREE = ("bend_warp", "bend_weft")
+
+
+def _cmd_demo(args) -> int:
+    from . import example_fabric, example_measurements, fit_joint
+
+    out = Path(args.out_dir)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    truth = example_fabric()
+    # the lab knows the weight and (from KES-F) the in-plane stiffnesses; bending starts
+    # from a generic guess
+    start = truth.replace(bend=3e-5)
+    print("clothjax demo: calibrating a cotton from its built-in measurements (warp and weft cantilever "
+          "scans, a Cusick shadow); the first run spends a minute compiling", file=sys.stderr)
+    measurements = example_measurements()
+    # the strips alone fix the rigidities quickly; the joint fit with the Cusick drape then
+    # starts close to its optimum (each Cusick evaluation costs a 2,142-particle drape)
+    strips = [m for m in measurements if m[0] == "cantilever"]
+    print("clothjax demo: 1/2 warp and weft strips", file=sys.stderr)
+    start = fit_joint(strips, fabric=start, free=DEMO_FREE, progress=_FitProgress(DEMO_FREE),
+                              uncertainty=False).fabric
+    print("clothjax demo: 2/2 strips and Cusick drape together", file=sys.stderr)
+    code = _run_fit(measurements, start, DEMO_FREE, out / "fit.h5")
+    t = truth.bend.tolist()
+    print(f"(the example was simulated with bend {t[0]:.3g}/{t[1]:.3g} N·m, shear {float(truth.shear):g} N/m)")
+    return code
+
+
