@@ -17,7 +17,7 @@ __version__ = "0.1.0"
 
 from . import garment, lab, mesh  # noqa: E402
 from .constraints import limit_elongation  # noqa: E402
-from .contact import Capsule, Collider, Contact, Plane, Sphere, SupportDisc  # noqa: E402
+from .contact import Capsule, Collider, Contact, GridSDF, Plane, Sphere, SupportDisc  # noqa: E402
 from .drape import Drape, load  # noqa: E402
 from .dynamics import SymplecticEuler, Trajectory, cloth_term, simulate, stable_time_step, total_energy, vector_field  # noqa: E402
 from .bending import AbstractBending, Bending, StructuredBending  # noqa: E402
@@ -29,7 +29,7 @@ from .solve import Equilibrium, settle  # noqa: E402
 
 __all__ = [
     "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "Capsule", "Cloth", "Collider", "Contact", "Drape",
-    "Equilibrium", "Fabric", "MeshError", "OffsetSprings", "Plane", "Scene", "Sphere", "Springs", "StretchShear", "StructuredBending",
+    "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "Sphere", "Springs", "StretchShear", "StructuredBending",
     "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "garment", "lab", "limit_elongation", "load", "mesh",
     "named_fabrics", "settle", "simulate", "stable_time_step", "total_energy", "vector_field",
 ]

@@ -104,6 +104,66 @@ class SupportDisc(Collider):
         return jnp.minimum(jnp.max(q, axis=-1), 0.0) + outside - self.rim
 
 
+def _catmull_rom_weights(t: Float[Array, " M"]) -> Float[Array, "M 4"]:
+    """Weights of the four samples around a point at fraction t of its cell (C¹, interpolating)."""
+    t2, t3 = t * t, t * t * t
+    return 0.5 * jnp.stack([-t3 + 2 * t2 - t, 3 * t3 - 5 * t2 + 2, -3 * t3 + 4 * t2 + t, t3 - t2], axis=-1)
+
+
+class GridSDF(Collider):
+    """A rigid solid given by its signed distance sampled on a regular grid (a body mesh).
+
+    Between samples the distance is interpolated tricubically (Catmull–Rom: continuous
+    gradient, so the contact force has no jumps at cell faces); outside the grid it is the
+    distance at the nearest grid point plus the distance to it. Build from a closed mesh
+    with `GridSDF.from_mesh`.
+
+    Attributes:
+        origin: (3,) position of sample (0, 0, 0), m.
+        spacing: grid step, m.
+        values: (nx, ny, nz) signed distances, m (negative inside).
+    """
+
+    origin: Float[Array, "3"]
+    spacing: Float[Array, ""]
+    values: Float[Array, "nx ny nz"]
+
+    def __init__(self, origin: ArrayLike, spacing: ArrayLike, values: ArrayLike):
+        self.origin, self.spacing = _vec(origin), jnp.asarray(spacing, dtype=float)
+        self.values = jnp.asarray(values, dtype=float)
+
+    @classmethod
+    def from_mesh(cls, mesh, spacing: float = 0.01, padding: float = 0.05) -> "GridSDF":
+        """The signed distance of a closed (watertight) trimesh mesh, m, sampled every
+        `spacing` m over its bounding box grown by `padding` m (exact within `padding` of
+        the surface, see `clothjax.sdf`)."""
+        import numpy as np
+
+        from .sdf import signed_distance_grid
+
+        vertices, faces = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
+        if not getattr(mesh, "is_watertight", True):
+            raise ValueError("the collider mesh is not closed (watertight): its inside is undefined")
+        if not (np.isfinite(spacing) and spacing > 0):
+            raise ValueError(f"the SDF grid spacing must be a positive length, got {spacing}")
+        origin, values = signed_distance_grid(vertices, faces, spacing, padding)
+        return cls(origin, spacing, values)
+
+    def signed_distance(self, x):
+        shape = jnp.asarray(self.values.shape)
+        g = (x - self.origin) / self.spacing
+        inside = jnp.clip(g, 0.0, (shape - 1).astype(g.dtype))
+        r2 = jnp.sum(((g - inside) * self.spacing) ** 2, axis=-1)
+        outside = jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # no NaN gradient at 0
+        cell = jnp.clip(jnp.floor(inside), 0, shape - 2).astype(jnp.int32)
+        t = inside - cell
+        w = [_catmull_rom_weights(t[:, k]) for k in range(3)]  # (M, 4) each
+        offsets = jnp.arange(-1, 3)
+        idx = [jnp.clip(cell[:, k, None] + offsets, 0, shape[k] - 1) for k in range(3)]  # (M, 4) each
+        samples = self.values[idx[0][:, :, None, None], idx[1][:, None, :, None], idx[2][:, None, None, :]]
+        return jnp.einsum("mi,mj,mk,mijk->m", w[0], w[1], w[2], samples) + outside
+
+
 class Contact(eqx.Module):
     """Penalty contact of all particles with a set of colliders.
 
