@@ -232,3 +232,27 @@ def test_a_dart_closes_and_shapes_the_panel(cotton):
     x = np.asarray(drape.positions)
     assert m.seam_gaps(x).max() < 1e-3
     assert np.ptp(x[:, 2]) > 1e-2  # no longer flat
+
+
+# ------------------------------------------------------------------------------ body
+def test_body_files_are_turned_z_up_in_metres_and_checked(tmp_path):
+    import trimesh
+
+    # a 1.7 m "body" standing along y, in cm, as GarmentCode's bodies and most scans are
+    standing = trimesh.creation.capsule(height=140.0, radius=15.0)
+    standing.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))  # z → y
+    path = tmp_path / "body.obj"
+    standing.export(path)
+    body = G.load_body(path, units="cm", up="y")
+    assert np.ptp(body.vertices, axis=0) == pytest.approx([0.3, 0.3, 1.7], rel=1e-3)
+    with pytest.raises(ValueError, match="170 m tall: check its units"):
+        G.load_body(path, units="m", up="y")
+    with pytest.raises(ValueError, match="no such body file"):
+        G.load_body(tmp_path / "nobody.obj")
+    (tmp_path / "junk.obj").write_text("this is not a mesh\n")
+    with pytest.raises(ValueError, match="junk.obj"):
+        G.load_body(tmp_path / "junk.obj")
+    torn = body.copy()
+    torn.update_faces(np.arange(len(torn.faces)) > 0)
+    with pytest.raises(ValueError, match="not closed"):
+        G.load_body(torn, up="z")

@@ -6,6 +6,7 @@ Data flows one way: `Pattern` (panels, stitches; read from GarmentCode files) â†
 A pattern never knows about particles; a scene never knows about patterns.
 """
 
+from .body import body_collider, load_body
 from .garmentcode import from_spec, read_garmentcode, to_spec, write_garmentcode
 from .meshing import GarmentMesh, mesh_pattern
 from .pattern import (Arc, CubicBezier, Edge, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
@@ -14,6 +15,7 @@ from .sew import SEAM_STIFFNESS, garment_scene, seam_springs
 
 __all__ = [
     "Arc", "CubicBezier", "Edge", "GarmentMesh", "Line", "Panel", "Pattern", "PatternError", "QuadraticBezier",
-    "SEAM_STIFFNESS", "SeamSide", "Stitch", "dart", "from_spec", "garment_scene", "mesh_pattern",
+    "SEAM_STIFFNESS", "SeamSide", "Stitch", "body_collider", "dart", "from_spec", "garment_scene", "load_body",
+    "mesh_pattern",
     "read_garmentcode", "seam_springs", "to_spec", "write_garmentcode",
 ]
