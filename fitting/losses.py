@@ -14,7 +14,6 @@ All functions are pure JAX and differentiable in the simulated positions.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax

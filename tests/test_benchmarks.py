@@ -20,7 +20,7 @@ def test_shell_has_the_fabric_stretch_and_bending():
 
 
 def test_mujoco_model_has_the_scene_masses_pins_and_start():
-    mujoco = pytest.importorskip("mujoco")
+    pytest.importorskip("mujoco")
     fabric = cj.Fabric(density=0.2, stretch=4000.0, shear=2000.0, bend=1.3e-5)
     cloth, scene = mujoco_cusick.cusick_geometry(0)
     model, data, free, bodies, _ = mujoco_cusick.mujoco_model(cloth, scene, fabric, 0.02)

@@ -72,7 +72,6 @@ def strip_scan(tmp_path_factory):
 
 def test_fit_interrupt_resume(tmp_path, strip_scan):
     import signal
-    import time
 
     out = tmp_path / "fit.h5"
     cmd = [sys.executable, "-m", "clothjax.cli", "fit", "cantilever", "--target", str(strip_scan),

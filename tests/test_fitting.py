@@ -1,6 +1,5 @@
 """Calibration: recovering fabric parameters from synthetic measurements of known fabrics."""
 
-import warnings
 
 import equinox as eqx
 import h5py
