@@ -4,8 +4,9 @@ Used to turn a body mesh into a collider (`contact.GridSDF`). The distance of a 
 the exact distance to its nearest triangle among the `candidates` whose centroids are
 nearest to it (a k-d tree); the sign comes from the parity of the crossings of a vertical
 ray through the mesh (inside: an odd number of triangles above the point), computed once
-per grid column. trimesh's own signed distance needs rtree and takes ~0.5 ms per point;
-this takes ~5 µs.
+per grid column. trimesh's own signed distance needs rtree and takes ~0.5 ms per point
+(measured: a 2,048-face capsule); this takes ~50 µs per point near the surface and a k-d
+tree query farther out (a 47³ grid around a 20,480-face sphere: 4.5 s).
 """
 
 from __future__ import annotations
