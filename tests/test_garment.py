@@ -4,6 +4,8 @@ import json
 import math
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -256,3 +258,38 @@ def test_body_files_are_turned_z_up_in_metres_and_checked(tmp_path):
     torn.update_faces(np.arange(len(torn.faces)) > 0)
     with pytest.raises(ValueError, match="not closed"):
         G.load_body(torn, up="z")
+
+
+# ------------------------------------------------------------------------------ mannequin
+def test_mannequin_has_its_measurements_and_a_clean_inside():
+    body = G.Mannequin.make(height=1.72, bust=0.92, waist=0.76, hips=0.99)
+    h = 1.72
+    assert body.girth(0.632 * h) == pytest.approx(0.76, rel=0.005)   # waist line
+    assert body.girth(0.72 * h) == pytest.approx(0.92, rel=0.005)    # bust line
+    assert body.girth(0.52 * h) == pytest.approx(0.99, rel=0.01)     # hip line (the legs blend in)
+    inside = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.55], [0.09, 0.0, 0.4], [-0.09, 0.0, 0.1],
+                       [0.35, 0.0, 1.2], [0.0, 0.0, 1.65]])  # torso, neck, legs, an arm, the head
+    outside = np.array([[0.0, -0.3, 1.0], [0.0, 0.0, 1.9], [0.0, 0.0, 0.3], [0.5, 0.3, 1.0]])  # …, between the legs
+    assert np.all(np.asarray(body.signed_distance(jnp.asarray(inside))) < 0)
+    assert np.all(np.asarray(body.signed_distance(jnp.asarray(outside))) > 0)
+    x = jnp.asarray(np.random.default_rng(0).uniform([-0.6, -0.4, 0.0], [0.6, 0.4, 1.9], (2000, 3)))
+    normal = jax.vmap(jax.grad(lambda y: body.signed_distance(y[None])[0]))(x)
+    assert bool(jnp.all(jnp.isfinite(normal)))
+    with pytest.raises(ValueError, match="girths are in metres"):
+        G.Mannequin.make(waist=76.0)
+    with pytest.raises(ValueError, match="height must be"):
+        G.Mannequin.make(height=172.0)
+
+
+@pytest.mark.slow
+def test_garmentcode_flare_skirt_sews_onto_the_mannequin(cotton):
+    """GarmentCode's flare skirt, placed around the mannequin as its file says, sewn and
+    draped under gravity in one solve (3 cm; ~95 s on 2 cores): the seams close, the skirt
+    hangs from the hips and no particle is inside the body."""
+    body = G.Mannequin.make()
+    m = G.mesh_pattern(G.read_garmentcode(DATA / "flare_skirt_specification.json"), 0.03)
+    drape = cj.settle(G.garment_scene(m, colliders=(body,)), cotton, max_steps=1500)
+    x = np.asarray(drape.positions)
+    assert m.seam_gaps(x).max() < 4e-3
+    assert float(jnp.min(body.signed_distance(jnp.asarray(x)))) > -2e-3
+    assert 0.5 < x[:, 2].min() and x[:, 2].max() < 1.1  # between the knees and the waist

@@ -8,13 +8,14 @@ A pattern never knows about particles; a scene never knows about patterns.
 
 from .body import body_collider, load_body
 from .garmentcode import from_spec, read_garmentcode, to_spec, write_garmentcode
+from .mannequin import Mannequin
 from .meshing import GarmentMesh, mesh_pattern
 from .pattern import (Arc, CubicBezier, Edge, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
                       Stitch, dart)
 from .sew import SEAM_STIFFNESS, garment_scene, seam_springs
 
 __all__ = [
-    "Arc", "CubicBezier", "Edge", "GarmentMesh", "Line", "Panel", "Pattern", "PatternError", "QuadraticBezier",
+    "Arc", "CubicBezier", "Edge", "GarmentMesh", "Line", "Mannequin", "Panel", "Pattern", "PatternError", "QuadraticBezier",
     "SEAM_STIFFNESS", "SeamSide", "Stitch", "body_collider", "dart", "from_spec", "garment_scene", "load_body",
     "mesh_pattern",
     "read_garmentcode", "seam_springs", "to_spec", "write_garmentcode",
