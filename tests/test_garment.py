@@ -270,10 +270,11 @@ def test_mannequin_has_its_measurements_and_a_clean_inside():
     inside = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.55], [0.09, 0.0, 0.4], [-0.09, 0.0, 0.1],
                        [0.35, 0.0, 1.2], [0.0, 0.0, 1.65]])  # torso, neck, legs, an arm, the head
     outside = np.array([[0.0, -0.3, 1.0], [0.0, 0.0, 1.9], [0.0, 0.0, 0.3], [0.5, 0.3, 1.0]])  # …, between the legs
-    assert np.all(np.asarray(body.signed_distance(jnp.asarray(inside))) < 0)
-    assert np.all(np.asarray(body.signed_distance(jnp.asarray(outside))) > 0)
+    distance = jax.jit(lambda x: body.signed_distance(x))  # (compiled, as inside a solve)
+    assert np.all(np.asarray(distance(jnp.asarray(inside))) < 0)
+    assert np.all(np.asarray(distance(jnp.asarray(outside))) > 0)
     x = jnp.asarray(np.random.default_rng(0).uniform([-0.6, -0.4, 0.0], [0.6, 0.4, 1.9], (2000, 3)))
-    normal = jax.vmap(jax.grad(lambda y: body.signed_distance(y[None])[0]))(x)
+    normal = jax.jit(jax.vmap(jax.grad(lambda y: body.signed_distance(y[None])[0])))(x)
     assert bool(jnp.all(jnp.isfinite(normal)))
     with pytest.raises(ValueError, match="girths are in metres"):
         G.Mannequin.make(waist=76.0)

@@ -18,11 +18,11 @@ def ball():
 def test_grid_sdf_of_a_sphere_mesh_is_the_sphere(ball):
     x = jnp.asarray(np.random.default_rng(1).uniform(-0.16, 0.16, (3000, 3)))
     exact = jnp.linalg.norm(x, axis=1) - 0.1
-    d = ball.signed_distance(x)
+    d = jax.jit(lambda x: ball.signed_distance(x))(x)  # (compiled, as inside a solve)
     near = jnp.abs(exact) < 0.02  # the contact zone: exact to the mesh's faceting (~2e-5 m here)
     assert float(jnp.max(jnp.abs(d - exact)[near])) < 1e-4
     assert bool(jnp.all(jnp.sign(d) == jnp.sign(exact)))
-    normal = jax.vmap(jax.grad(lambda y: ball.signed_distance(y[None])[0]))(x)
+    normal = jax.jit(jax.vmap(jax.grad(lambda y: ball.signed_distance(y[None])[0])))(x)
     assert float(jnp.max(jnp.linalg.norm(normal - x / jnp.linalg.norm(x, axis=1, keepdims=True), axis=1)[near])) < 0.02
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -51,6 +52,11 @@ def _capsule(x, p, q, r0, r1):
     t = jnp.clip(((x - p) @ pq) / jnp.dot(pq, pq), 0.0, 1.0)
     axis = p + t[:, None] * pq
     return jnp.linalg.norm(x - axis + 1e-30, axis=-1) - (r0 + t * (r1 - r0))
+
+
+@jax.jit
+def _torso_and_legs(body: "Mannequin", x):
+    return body._torso_and_legs(x)
 
 
 class Mannequin(Collider):
@@ -163,7 +169,7 @@ class Mannequin(Collider):
         for _ in range(50):  # bisection from outside in, along rays from the axis
             mid = 0.5 * (lo + hi)
             pts = directions * mid[:, None] + np.array([0.0, 0.0, z])
-            inside = np.asarray(self._torso_and_legs(jnp.asarray(pts))) < 0
+            inside = np.asarray(_torso_and_legs(self, jnp.asarray(pts))) < 0
             lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
         ring = directions * (0.5 * (lo + hi))[:, None]
         return float(np.sum(np.linalg.norm(np.roll(ring, -1, 0) - ring, axis=1)))
