@@ -285,12 +285,12 @@ def test_mannequin_has_its_measurements_and_a_clean_inside():
 @pytest.mark.slow
 def test_garmentcode_flare_skirt_sews_onto_the_mannequin(cotton):
     """GarmentCode's flare skirt, placed around the mannequin as its file says, sewn and
-    draped under gravity in one solve (3 cm; ~95 s on 2 cores): the seams close, the skirt
+    draped under gravity in one solve (3 cm; ~90 s on 2 cores): the seams close, the skirt
     hangs from the hips and no particle is inside the body."""
     body = G.Mannequin.make()
     m = G.mesh_pattern(G.read_garmentcode(DATA / "flare_skirt_specification.json"), 0.03)
     drape = cj.settle(G.garment_scene(m, colliders=(body,)), cotton, max_steps=1500)
     x = np.asarray(drape.positions)
-    assert m.seam_gaps(x).max() < 4e-3
+    assert m.seam_gaps(x).max() < 3e-3  # the issue's goal
     assert float(jnp.min(body.signed_distance(jnp.asarray(x)))) > -2e-3
     assert 0.5 < x[:, 2].min() and x[:, 2].max() < 1.1  # between the knees and the waist

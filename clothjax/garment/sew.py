@@ -17,9 +17,11 @@ from ..fabric import GRAVITY
 from ..scene import Scene
 from .meshing import GarmentMesh
 
-SEAM_STIFFNESS = 1e4
-"""Default seam stiffness, N/m²: a 1 cm stretch of seam pulls with 1 N per 1 cm of gap (far
-stiffer than gravity on a garment, far softer than the fabric's membrane)."""
+SEAM_STIFFNESS = 3e4
+"""Default seam stiffness, N/m²: a 1 cm stretch of seam pulls with 3 N per 1 cm of gap (far
+stiffer than gravity on a garment, softer than the fabric's membrane). Measured: GarmentCode's
+flare skirt sewn onto the mannequin keeps a largest gap of 1.4 mm (3.8 mm at 1e4 N/m², where
+the eased waistband seam holds the membrane's push), in 321 Newton steps (373 at 1e4)."""
 
 
 def seam_springs(mesh: GarmentMesh, stiffness: float = SEAM_STIFFNESS) -> Springs:
