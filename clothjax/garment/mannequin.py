@@ -149,6 +149,7 @@ class Mannequin(Collider):
         return d
 
     def signed_distance(self, x):
+        """(M,) signed distance of points (M, 3) to the skin, m (negative inside)."""
         d = self._torso_and_legs(x)
         for i in range(2, self.parts.shape[0]):
             p = self.parts[i]

@@ -43,6 +43,7 @@ class GarmentMesh:
 
     @property
     def n_particles(self) -> int:
+        """N, the number of particles of all panels."""
         return self.cloth.n_particles
 
     def seam_gaps(self, positions: np.ndarray) -> np.ndarray:

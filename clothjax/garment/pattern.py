@@ -74,6 +74,7 @@ class Edge(abc.ABC):
 
     @property
     def chord(self) -> float:
+        """Straight-line distance from start to end, m."""
         return float(np.linalg.norm(self.end - self.start))
 
     def _dense(self) -> tuple[np.ndarray, np.ndarray]:
@@ -174,6 +175,7 @@ class Arc(Edge):
 
     @property
     def centre(self) -> np.ndarray:
+        """(2,) the circle's centre in the panel's (u, v), m."""
         d = self.end - self.start
         half = 0.5 * self.chord
         h = math.sqrt(max(self.radius**2 - half**2, 0.0))
@@ -351,9 +353,11 @@ class Pattern:
 
     @property
     def darts(self) -> tuple[Stitch, ...]:
+        """The same-panel stitches."""
         return tuple(s for s in self.stitches if s.is_dart)
 
     def edge(self, side: SeamSide) -> Edge:
+        """The edge a stitch side sews."""
         return self.panels[side.panel].edges[side.edge]
 
     def side_length(self, side: SeamSide) -> float:
