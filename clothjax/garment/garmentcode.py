@@ -34,30 +34,13 @@ import os
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..drape import atomic_path
 from .pattern import SEAM_EASE, Arc, CubicBezier, Edge, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide, Stitch
 
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 """(x, y, z) y-up → (x, −z, y) z-up: a rotation of 90° about x."""
-
-
-def _euler_xyz(angles_deg) -> np.ndarray:
-    a, b, c = np.radians(np.asarray(angles_deg, dtype=np.float64))
-    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
-def _euler_xyz_angles(r: np.ndarray) -> np.ndarray:
-    """Angles (deg) with Rz Ry Rx = r."""
-    b = math.asin(max(-1.0, min(1.0, -r[2, 0])))
-    if abs(r[2, 0]) < 1.0 - 1e-12:
-        a, c = math.atan2(r[2, 1], r[2, 2]), math.atan2(r[1, 0], r[0, 0])
-    else:  # gimbal lock: put the whole turn about z
-        a, c = 0.0, math.atan2(-r[0, 1], r[1, 1])
-    return np.degrees([a, b, c])
 
 
 def _perp(d):
@@ -156,7 +139,8 @@ def from_spec(spec: dict, name: str = "garment") -> Pattern:
         if not isinstance(edges_spec, list) or not edges_spec:
             raise PatternError(f"{where}: no 'edges'")
         edges = [_edge(f"{where} edge {k}", e, vertices, scale, relative) for k, e in enumerate(edges_spec)]
-        rotation = _euler_xyz(_number_list(p.get("rotation", [0, 0, 0]), 3, f"{where}: rotation"))
+        angles = _number_list(p.get("rotation", [0, 0, 0]), 3, f"{where}: rotation")
+        rotation = Rotation.from_euler("xyz", angles, degrees=True).as_matrix()  # Rz Ry Rx
         extra = p.get("clothjax", {}) or {}
         panels[pname] = Panel(
             edges=tuple(edges),
@@ -231,7 +215,8 @@ def to_spec(pattern: Pattern, units_in_meter: float = 100.0) -> dict:
         index = {id(edge): (k, (k + 1) % n) for k, edge in enumerate(panel.edges)}
         spec = {
             "translation": list(map(float, Y_UP_TO_Z_UP.T @ panel.translation * units_in_meter)),
-            "rotation": list(map(float, _euler_xyz_angles(Y_UP_TO_Z_UP.T @ panel.rotation))),
+            "rotation": list(map(float, Rotation.from_matrix(Y_UP_TO_Z_UP.T @ panel.rotation).as_euler(
+                "xyz", degrees=True))),
             "vertices": [list(map(float, v * units_in_meter)) for v in vertices],
             "edges": [_edge_spec(edge, index, units_in_meter) for edge in panel.edges],
         }
