@@ -44,6 +44,8 @@ class _Pattern:
 
     def __init__(self, n: int, indptr: np.ndarray, indices: np.ndarray):
         self.n, self.indptr, self.indices = n, indptr, indices
+        # column-major keys col·n + row of the stored entries (sorted): for slot look-ups
+        self.keys = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr)) * n + indices
         self.lock = threading.Lock()
         self.matrix = None
         self.factors: list = []  # [CHOLMOD factor, generation, last use, solved with since]
@@ -159,7 +161,7 @@ class SparseLayout(eqx.Module):
         qs, ps = np.where(stored, q, 0), np.where(stored, p, 0)
         # column q holds rows indices[indptr[q]:indptr[q+1]], sorted: a per-column search
         key = qs * self.n_dof + ps
-        all_keys = np.repeat(np.arange(self.n_dof, dtype=np.int64), np.diff(pt.indptr)) * self.n_dof + pt.indices
+        all_keys = pt.keys
         pos = np.searchsorted(all_keys, key)
         pos = np.minimum(pos, len(all_keys) - 1)
         found = stored & (all_keys[pos] == key)
