@@ -27,7 +27,10 @@ class Drape(eqx.Module):
         fabric: the fabric it was draped with.
         held: (N,) which particles were held (clamped).
         steps, residual, converged: equilibrium solver statistics (see `Equilibrium`).
-        kind: the scene, e.g. "cantilever", "cusick" or "custom".
+        extension, force: for the tensile and bias-extension tests (`lab.tensile`,
+            `lab.bias_extension`), the moving clamp's displacement along the pull, m, and
+            the specimen's pull on it (the load cell's reading), N; None for other scenes.
+        kind: the scene, e.g. "cantilever", "cusick", "tensile", "bias" or "custom".
         geometry: the scene's dimensions as (name, value) pairs, m (static).
     """
 
@@ -39,6 +42,8 @@ class Drape(eqx.Module):
     steps: Int[Array, ""]
     residual: Float[Array, ""]
     converged: Bool[Array, ""]
+    extension: Float[Array, ""] | None = None
+    force: Float[Array, ""] | None = None
     kind: str = eqx.field(static=True, default="custom")
     geometry: tuple = eqx.field(static=True, default=())
 
@@ -118,6 +123,9 @@ class Drape(eqx.Module):
             f.attrs["solver/steps"] = int(self.steps)
             f.attrs["solver/residual_N"] = float(self.residual)
             f.attrs["solver/converged"] = bool(self.converged)
+            if self.force is not None:
+                f.attrs["test/extension_m"] = float(self.extension)
+                f.attrs["test/force_N"] = float(self.force)
             for name, value in self.measures().items():
                 f.attrs[f"measures/{name}"] = value
 
@@ -165,12 +173,14 @@ def load(path: str | os.PathLike) -> Drape:
         with h5py.File(path, "r") as f:
             attrs = dict(f.attrs)
             geometry = tuple((k.split("/", 1)[1], float(v)) for k, v in attrs.items() if k.startswith("geometry/"))
+            optional = lambda key: jnp.asarray(float(attrs[key])) if key in attrs else None
             return Drape(
                 positions=jnp.asarray(f["positions"][...]), faces=jnp.asarray(f["faces"][...]),
                 uv=jnp.asarray(f["uv"][...]), fabric=fabric_from_attributes(attrs),
                 held=jnp.asarray(f["held"][...]), steps=jnp.asarray(int(attrs.get("solver/steps", 0))),
                 residual=jnp.asarray(float(attrs.get("solver/residual_N", np.nan))),
                 converged=jnp.asarray(bool(attrs.get("solver/converged", False))),
+                extension=optional("test/extension_m"), force=optional("test/force_N"),
                 kind=str(attrs.get("kind", "custom")), geometry=geometry,
             )
     except (OSError, KeyError) as e:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -221,6 +222,231 @@ def bending_length(drape: Drape) -> Float[Array, ""]:
     theta = jnp.radians(chord_angle(drape))
     length = drape.geometry_dict()["length"]
     return length * (jnp.cos(theta / 2) / (8 * jnp.tan(theta))) ** (1.0 / 3.0)
+
+
+# ------------------------------------------------------------------------------ tensile and bias extension
+PULL_SPACING = 0.005
+"""Default particle spacing of the tensile and bias-extension specimens, m (thread edges
+of the bias mesh are this long)."""
+
+PULL_GRAINS = {"warp": 0.0, "weft": math.pi / 2, "bias": -math.pi / 4}
+"""Warp angle to the pull of the tensile tests. On the bias the warp runs at −45° and the weft
+at +45°, so that the pull closes the angle from warp to weft (a positive shear angle)."""
+
+
+def _extensions(extension, length: float) -> tuple[tuple[float, ...], bool]:
+    """The extensions as a tuple of floats (m) and whether one was given as a scalar."""
+    scalar = np.ndim(extension) == 0
+    try:
+        values = tuple(float(e) for e in np.atleast_1d(np.asarray(extension, dtype=float)))
+    except (TypeError, ValueError):
+        raise ValueError(f"extension must be a length in metres or a sequence of them, got {extension!r}") from None
+    if not values:
+        raise ValueError("extension is empty: give at least one clamp displacement (m)")
+    for e in values:
+        if not (math.isfinite(e) and 0 < e < length):
+            raise ValueError(f"extension must be positive and smaller than the specimen's length {length} m, got {e}")
+    return values, scalar
+
+
+@functools.lru_cache(maxsize=64)
+def pull_scene(length: float = 0.20, width: float = 0.05, direction: str = "warp", resolution: float | None = None,
+               mesh: str = "grid", mesh_seed: int = 0) -> tuple[meshing.Cloth, Scene]:
+    """The cloth and scene of a tensile or bias-extension specimen (built once per geometry,
+    then cached): u ∈ [0, length] along the pull, v ∈ [0, width], held along u = 0 (the
+    fixed clamp) and u = length (the moving clamp, at rest here; the tests displace it).
+    No gravity: the tests lie in the clamps' plane.
+
+    `mesh`: "grid" (edges along the threads: a rectangular grid for warp and weft, the
+    thread-aligned `mesh.bias_rectangle` on the bias, where any other mesh locks) or
+    "delaunay" (jittered points, `MESH_JITTER`, seeded by `mesh_seed`)."""
+    _mesh_kind(mesh, ("grid", "delaunay"))
+    length, width = _length(length, "length"), _length(width, "width")
+    if direction not in PULL_GRAINS:
+        raise ValueError(f"direction must be one of {', '.join(PULL_GRAINS)}, got {direction!r}")
+    h = _length(PULL_SPACING if resolution is None else resolution, "resolution")
+    if h > min(length, width) / 2:
+        raise ValueError(f"resolution {h} m is too coarse for a {length} × {width} m specimen "
+                         "(need at least 2 elements across)")
+    grain = PULL_GRAINS[direction]
+    if mesh == "grid":
+        cloth = (meshing.bias_rectangle(length, width, h, grain=grain) if direction == "bias"
+                 else meshing.rectangle(length, width, h, grain=grain))
+    else:
+        box = np.array([[0.0, 0.0], [length, 0.0], [length, width], [0.0, width]])
+        points = meshing.jittered_points(box[0], box[2], h, MESH_JITTER, int(mesh_seed))
+        inside = (points[:, 0] > 0.5 * h) & (points[:, 0] < length - 0.5 * h)
+        inside &= (points[:, 1] > 0.5 * h) & (points[:, 1] < width - 0.5 * h)
+        cloth = meshing.triangulate(box, h, points=points[inside], grain=grain)
+    u = cloth.uv[:, 0]
+    held = (u <= 1e-9 * length) | (u >= length * (1 - 1e-9))
+    with jax.ensure_compile_time_eval():  # see cantilever_scene
+        return cloth, Scene.build(cloth, held=held, gravity=(0.0, 0.0, 0.0))
+
+
+def _moving_clamp(cloth: meshing.Cloth, length: float) -> np.ndarray:
+    return cloth.uv[:, 0] >= length * (1 - 1e-9)
+
+
+def clamp_force(scene: Scene, fabric: Fabric, positions: Float[Array, "N 3"], clamp,
+                direction=(1.0, 0.0, 0.0)) -> Float[Array, ""]:
+    """The pull of the cloth on a clamp, N: Σ ∂E/∂x_i · direction over its particles
+    (mask `clamp`, (N,)), the force with which a load cell holding them is pulled along
+    `direction` (unit, (3,)). Differentiable like the positions (implicit gradients)."""
+    gradient = jax.grad(scene.potential_energy)(positions, fabric)
+    return jnp.sum(jnp.where(jnp.asarray(clamp)[:, None], gradient, 0.0) @ jnp.asarray(direction, dtype=float))
+
+
+def _pull(kind: str, fabric: Fabric, length: float, width: float, direction: str, extension, resolution,
+          mesh: str, mesh_seed: int, start, gravity: bool, rtol: float, max_steps: int, throw: bool,
+          progress) -> Drape:
+    """Shared body of `tensile` and `bias_extension`."""
+    cloth, scene = pull_scene(length, width, direction, resolution, mesh, int(mesh_seed))
+    extensions, scalar = _extensions(extension, float(length))
+    if start is not None:
+        start = jnp.asarray(start, dtype=scene.positions.dtype)
+        if start.shape != (len(extensions), *scene.positions.shape)[scalar:]:
+            raise ValueError(f"start must have shape {(len(extensions), *scene.positions.shape)[scalar:]} "
+                             f"(one (N, 3) shape per extension on this mesh), got {start.shape}")
+        start = start[None] if scalar else start
+    moving = _moving_clamp(cloth, float(length))
+    u = jnp.asarray(cloth.uv[:, 0])
+    rest = scene.positions
+    if gravity:
+        scene = eqx.tree_at(lambda s: s.gravity, scene, jnp.array([0.0, 0.0, -GRAVITY]))
+    geometry = {"length": float(length), "width": float(width), "grain_angle": PULL_GRAINS[direction]}
+    drapes, previous, done = [], rest, 0.0
+    for k, d in enumerate(extensions):
+        along = jnp.zeros(3).at[0].set(d)
+        clamped = eqx.tree_at(lambda s: s.positions, scene, rest + jnp.where(jnp.asarray(moving)[:, None], along, 0.0))
+        if start is not None:
+            x0 = start[k]
+        else:
+            # the last drape stretched on by the new displacement (the first: the flat
+            # specimen stretched uniformly, exact for a strip along a thread)
+            x0 = previous + ((d - done) * u / length)[:, None] * jnp.array([1.0, 0.0, 0.0])
+        eq = settle(clamped, fabric, x0, rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
+        drape = _drape(clamped, cloth, fabric, eq, kind, geometry)
+        drapes.append(eqx.tree_at(lambda dr: (dr.extension, dr.force), drape,
+                                  (jnp.asarray(d), clamp_force(clamped, fabric, eq.positions, moving)),
+                                  is_leaf=lambda x: x is None))
+        previous, done = eq.positions, d
+    if scalar:
+        return drapes[0]
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *drapes)
+
+
+def tensile(fabric: Fabric, length: float = 0.20, width: float = 0.05, direction: str = "warp",
+            extension=0.002, resolution: float | None = None, *, mesh: str = "grid", mesh_seed: int = 0,
+            start: Array | None = None, gravity: bool = False, rtol: float = 1e-9, max_steps: int = 200,
+            throw: bool = True, progress=None) -> Drape:
+    """The strip tensile test (ISO 13934-1; KES-FB1 at low load): a flat strip held by two
+    clamps `length` apart, one displaced by `extension` along the strip, settled.
+
+    Args:
+        fabric: the fabric (SI).
+        length: gauge length, the free length between the clamps, m.
+        width: strip width, m.
+        direction: the grain along the pull: "warp", "weft" or "bias" (warp at −45°).
+        extension: the moving clamp's displacement, m (0 < extension < length), or a
+            sequence of them: a force–extension record (each drape continues from the last).
+        resolution: particle spacing, m (default `PULL_SPACING`).
+        mesh: "grid" or "delaunay", see `pull_scene`.
+        start: optional start shape(s) on this mesh: (N, 3), or (K, N, 3) for K extensions.
+        gravity: False (default: the test lies in the clamps' plane) or True (−z).
+        rtol, max_steps, throw, progress: passed to `settle`.
+
+    Returns:
+        a `Drape` (kind "tensile") with `extension` (m) and `force` (N), the pull on the
+        moving clamp, differentiable in the fabric; for a sequence of extensions a batch of
+        drapes (leading axis K, `Drape.unbatch`).
+    """
+    return _pull("tensile", fabric, length, width, direction, extension, resolution, mesh, mesh_seed, start,
+                 gravity, rtol, max_steps, throw, progress)
+
+
+def bias_extension(fabric: Fabric, length: float = 0.30, width: float = 0.10, extension=0.03,
+                   resolution: float | None = None, *, mesh: str = "grid", mesh_seed: int = 0,
+                   start: Array | None = None, gravity: bool = False, rtol: float = 1e-9, max_steps: int = 200,
+                   throw: bool = True, progress=None) -> Drape:
+    """The bias-extension test of in-plane shear: a rectangular specimen, length at least
+    twice its width, with its threads at ±45° to its length, held by two clamps `length`
+    apart and pulled by `extension`. It deforms in three zones; the central one, whose
+    threads reach neither clamp, shears as a pin-jointed net would, by the angle
+    γ = π/2 − 2 arccos((D + d) / (√2 D)) (D = length − width, d the extension) while the
+    threads do not stretch (`pin_jointed_shear_angle`); `shear_angle` measures it.
+
+    Arguments as for `tensile` (the grain is fixed: warp at −45°, weft at +45°). Returns a
+    `Drape` (kind "bias") with `extension` and `force`, or a batch for a sequence.
+    """
+    length, width = _length(length, "length"), _length(width, "width")
+    if length < 2 * width:
+        raise ValueError(f"a bias-extension specimen must be at least twice as long as it is wide (its three "
+                         f"zones need it): length {length} m, width {width} m")
+    return _pull("bias", fabric, length, width, "bias", extension, resolution, mesh, mesh_seed, start,
+                 gravity, rtol, max_steps, throw, progress)
+
+
+def pin_jointed_shear_angle(length: float, width: float, extension) -> Float[Array, "..."]:
+    """Central-zone shear angle of a bias-extension specimen whose threads neither stretch
+    nor slip (a pin-jointed net), degrees: γ = π/2 − 2 arccos((D + d) / (√2 D)),
+    D = length − width, d the extension (m)."""
+    D = length - width
+    return jnp.degrees(jnp.pi / 2 - 2 * jnp.arccos(jnp.clip((D + jnp.asarray(extension)) / (math.sqrt(2) * D), -1, 1)))
+
+
+def thread_shear_angles(drape: Drape) -> Float[Array, "... F"]:
+    """Shear angle of every triangle, degrees: how far the angle from the warp to the weft
+    thread has closed from 90° (γ = arcsin(cos θ), θ that angle in the deformed cloth).
+    The grain is the scene's (`geometry["grain_angle"]`, default 0)."""
+    grain = drape.geometry_dict().get("grain_angle", 0.0)
+    c, s = math.cos(grain), math.sin(grain)
+    faces = drape.faces.reshape(-1, drape.faces.shape[-2], 3)[0]  # the same mesh in every drape of a batch
+    uv = drape.uv.reshape(-1, *drape.uv.shape[-2:])[0][faces]  # (F, 3, 2)
+    p = jnp.stack([c * uv[..., 0] + s * uv[..., 1], -s * uv[..., 0] + c * uv[..., 1]], -1)
+    rest_inverse = jnp.linalg.inv(jnp.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], -1))  # (F, 2, 2)
+    x = drape.positions[..., faces, :]  # (..., F, 3, 3)
+    edges = jnp.stack([x[..., 1, :] - x[..., 0, :], x[..., 2, :] - x[..., 0, :]], -1)  # (..., F, 3, 2)
+    t = edges @ rest_inverse  # columns: warp and weft thread tangents
+    cos = jnp.sum(t[..., 0] * t[..., 1], -1) / (jnp.linalg.norm(t[..., 0], axis=-1) * jnp.linalg.norm(t[..., 1], axis=-1))
+    return jnp.degrees(jnp.arcsin(jnp.clip(cos, -1.0, 1.0)))
+
+
+def central_zone(drape: Drape) -> np.ndarray:
+    """(F,) mask of the triangles in a pulled specimen's central zone: those whose two
+    threads through the centroid run from free edge to free edge, reaching neither clamp
+    (on the bias; the whole strip along a thread)."""
+    g = drape.geometry_dict()
+    faces = np.asarray(drape.faces).reshape(-1, np.shape(drape.faces)[-2], 3)[0]
+    uv = np.asarray(drape.uv).reshape(-1, *np.shape(drape.uv)[-2:])[0]
+    centre = uv[faces].mean(1)
+    tilt = abs(math.tan(g.get("grain_angle", 0.0)))
+    if tilt < 1e-9 or tilt > 1e9:
+        return np.ones(len(faces), bool)
+    # a thread at angle α to the length crosses the width over width / tan α along it
+    reach = np.maximum(centre[:, 1], g["width"] - centre[:, 1]) / tilt
+    return (centre[:, 0] - reach >= 0) & (centre[:, 0] + reach <= g["length"])
+
+
+def shear_angle(drape: Drape, where: str = "centre") -> Float[Array, "..."]:
+    """Shear angle of a pulled specimen, degrees (see `thread_shear_angles`).
+
+    where: "centre" (the area-weighted mean over the central zone, `central_zone`: what the
+    bias-extension test reports), "all" (the mean over the whole specimen) or "triangles"
+    (per triangle, (..., F))."""
+    gamma = thread_shear_angles(drape)
+    if where == "triangles":
+        return gamma
+    if where not in ("centre", "all"):
+        raise ValueError(f"where must be 'centre', 'all' or 'triangles', got {where!r}")
+    faces = np.asarray(drape.faces).reshape(-1, np.shape(drape.faces)[-2], 3)[0]
+    uv = np.asarray(drape.uv).reshape(-1, *np.shape(drape.uv)[-2:])[0]
+    e1, e2 = uv[faces[:, 1]] - uv[faces[:, 0]], uv[faces[:, 2]] - uv[faces[:, 0]]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    weight = area * (central_zone(drape) if where == "centre" else 1.0)
+    if not weight.sum() > 0:
+        raise ValueError("the specimen has no central zone (is it at least twice as long as wide?)")
+    return jnp.sum(gamma * weight, -1) / weight.sum()
 
 
 # ------------------------------------------------------------------------------ Cusick
@@ -443,4 +669,10 @@ def measures(drape: Drape) -> dict:
         return {"chord_angle_deg": float(chord_angle(drape)), "tip_drop_m": float(tip_drop(drape)),
                 "bending_length_m": c,
                 "flexural_rigidity_N_m": float(drape.fabric.density) * GRAVITY * c**3}
+    if drape.kind in ("tensile", "bias") and drape.force is not None:
+        out = {"extension_m": float(drape.extension), "force_N": float(drape.force),
+               "force_per_width_N_per_m": float(drape.force) / drape.geometry_dict()["width"]}
+        if drape.kind == "bias":
+            out["shear_angle_deg"] = float(shear_angle(drape))
+        return out
     return {}

@@ -200,6 +200,49 @@ def rectangle(length: float, width: float, spacing: float, *, grain: float = 0.0
     return grid(np.linspace(0.0, length, nu + 1), np.linspace(0.0, width, nv + 1), grain)
 
 
+def bias_rectangle(length: float, width: float, spacing: float, *, grain: float = -math.pi / 4) -> Cloth:
+    """A length × width rectangle, u ∈ [0, length], v ∈ [0, width], meshed along threads
+    that run at ±45° to its length: every interior edge but the cells' diagonals follows a
+    warp or a weft thread, about `spacing` long.
+
+    A bias specimen needs this: where threads much stiffer than the shear cross a mesh's
+    edges, linear triangles lock (each triangle's two thread lengths over-constrain the
+    net) and the specimen cannot shear as a pin-jointed net of threads does. On a
+    thread-aligned mesh the threads' lengths are the edges' lengths, and the net's shear
+    mode is free.
+
+    The lattice points (i a, j b), i + j even (a = length / n_u, b = width / n_v with n_u,
+    n_v even), are the thread crossings; each rhombus between four of them is split along
+    the length into two triangles (half rhombi at the edges). Threads are at exactly ±45°
+    to the lattice's edges when a = b, i.e. when length / width is a ratio of even
+    numbers of cells (the standard 3:1 and 4:1 specimens).
+    """
+    _check_spacing(spacing, min(length, width))
+    cell = spacing / math.sqrt(2.0)  # a thread edge spans one cell along u and one along v
+    n_v = 2 * max(1, round(width / (2 * cell)))
+    n_u = 2 * max(1, round(length / (width / n_v) / 2))
+    I, J = np.meshgrid(np.arange(n_u + 1), np.arange(n_v + 1), indexing="ij")
+    on = (I + J) % 2 == 0
+    index = -np.ones(I.shape, np.int64)
+    index[on] = np.arange(int(on.sum()))
+    uv = np.stack([I[on] * (length / n_u), J[on] * (width / n_v)], 1)
+
+    def at(i, j):
+        inside = (i >= 0) & (i <= n_u) & (j >= 0) & (j <= n_v)
+        return np.where(inside, index[np.clip(i, 0, n_u), np.clip(j, 0, n_v)], -1)
+
+    ci, cj = I[~on], J[~on]  # rhombus centres
+    left, right, down, up = at(ci - 1, cj), at(ci + 1, cj), at(ci, cj - 1), at(ci, cj + 1)
+    # a full rhombus gives its two halves, split along u; one cut by an end of the
+    # specimen (left or right corner missing) gives the half that is left
+    whole = (left >= 0) & (right >= 0)
+    faces = np.concatenate([np.stack((left, down, right), 1)[whole & (down >= 0)],
+                            np.stack((left, right, up), 1)[whole & (up >= 0)],
+                            np.stack((down, right, up), 1)[left < 0],
+                            np.stack((left, down, up), 1)[right < 0]])
+    return Cloth(uv, faces, grain)
+
+
 def disc(radius: float, spacing: float, *, rings: tuple[float, ...] = (), rotation: float = 0.0,
          grain: float = 0.0) -> Cloth:
     """A disc of the given radius centred on the origin, about `spacing` between particles.
