@@ -101,7 +101,8 @@ def main():
     if not args.no_joint:
         truth = fitting.example_fabric()
         t0 = time.perf_counter()
-        result = fitting.fit_joint(fitting.example_measurements(), fabric=truth.replace(bend=3e-5),
+        result = fitting.fit_joint(fitting.example_measurements(which=("cantilever_warp", "cantilever_weft", "cusick")),
+                                   fabric=truth.replace(bend=3e-5),
                                    free=("bend_warp", "bend_weft"))
         report("built-in example: warp + weft strips + Cusick contour", result, [time.perf_counter() - t0],
                {"bend_warp": float(truth.bend[0]), "bend_weft": float(truth.bend[1])})

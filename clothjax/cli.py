@@ -58,14 +58,38 @@ def add_fabric_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bend", type=floats, help="bending rigidity, N·m (or warp,weft)")
 
 
+SCENES = ("cantilever", "cusick", "tensile", "bias")
+"""The lab scenes the command line knows."""
+
+SPECIMENS = {"cantilever": (0.15, 0.025), "tensile": (0.20, 0.05), "bias": (0.30, 0.10)}
+"""Default (length, width) of the strip-like specimens, m."""
+
+EXTENSIONS = {"tensile": 0.002, "bias": 0.03}
+"""Default clamp displacement of the pull tests, m."""
+
+
 def add_geometry_arguments(p: argparse.ArgumentParser) -> None:
     """The lab scenes' dimensions."""
     p.add_argument("--direction", choices=["warp", "weft", "bias"], default="warp",
-                   help="cantilever: grain along the strip")
-    p.add_argument("--length", type=number, default=0.15, help="cantilever overhang, m")
-    p.add_argument("--width", type=number, default=0.025, help="cantilever strip width, m")
+                   help="cantilever and tensile: grain along the strip")
+    p.add_argument("--length", type=number, help="cantilever overhang (0.15), tensile gauge length (0.20) or "
+                                                  "bias-extension specimen length (0.30), m")
+    p.add_argument("--width", type=number, help="strip or specimen width (0.025, 0.05, 0.10), m")
     p.add_argument("--specimen-diameter", type=number, default=0.30, help="Cusick specimen, m")
     p.add_argument("--support-diameter", type=number, default=0.18, help="Cusick support disc, m")
+
+
+def scene_arguments(args, scene: str) -> dict:
+    """The keyword arguments of lab scene `scene` from the geometry arguments (defaults
+    filled in per scene; no extension: the pull tests take theirs separately)."""
+    if scene == "cusick":
+        return {"specimen_diameter": args.specimen_diameter, "support_diameter": args.support_diameter}
+    length, width = SPECIMENS[scene]
+    out = {"length": length if args.length is None else args.length,
+           "width": width if args.width is None else args.width}
+    if scene != "bias":
+        out["direction"] = args.direction
+    return out
 
 
 COMMANDS = "clothjax.commands"
@@ -79,7 +103,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     drape = sub.add_parser("drape", help="drape a fabric in a lab test and write the result")
-    drape.add_argument("scene", choices=["cantilever", "cusick"])
+    drape.add_argument("scene", choices=SCENES)
     drape.add_argument("--out", required=True, help="output file: .h5, .obj, .ply, .stl or .png")
     add_fabric_arguments(drape)
     drape.add_argument("--damping", type=number, help="damping rate, 1/s (dynamics only)")
@@ -87,6 +111,8 @@ def _parser() -> argparse.ArgumentParser:
     drape.add_argument("--mesh", choices=["structured", "delaunay"], default="structured",
                        help="the lab's structured mesh (grid strip, polar disc) or an irregular Delaunay one")
     add_geometry_arguments(drape)
+    drape.add_argument("--extension", type=number,
+                       help="tensile and bias: the moving clamp's displacement, m (default 2 mm; bias 30 mm)")
     drape.add_argument("--seed", type=int, default=0, help="Cusick: symmetry-breaking seed")
     drape.set_defaults(handler=_cmd_drape)
 
@@ -140,8 +166,13 @@ def _drape(scene: str, fabric, args, label: str):
     progress = Progress(label)
     irregular = getattr(args, "mesh", "structured") == "delaunay"
     if scene == "cantilever":
-        drape = lab.cantilever(fabric, args.length, args.width, args.direction, args.resolution,
+        drape = lab.cantilever(fabric, **scene_arguments(args, scene), resolution=args.resolution,
                                mesh="delaunay" if irregular else "grid", progress=progress)
+    elif scene in EXTENSIONS:
+        test = lab.tensile if scene == "tensile" else lab.bias_extension
+        extension = EXTENSIONS[scene] if args.extension is None else args.extension
+        drape = test(fabric, **scene_arguments(args, scene), extension=extension, resolution=args.resolution,
+                     mesh="delaunay" if irregular else "grid", progress=progress)
     else:
         drape = lab.cusick(fabric, args.specimen_diameter, args.support_diameter, args.resolution, args.seed,
                            mesh="delaunay" if irregular else "polar", progress=progress)
@@ -154,6 +185,9 @@ def _report(drape) -> str:
     m = drape.measures()
     if drape.kind == "cusick":
         return f"drape coefficient {m['drape_coefficient']:.3f}, {m['node_count']} nodes"
+    if drape.kind in EXTENSIONS:
+        angle = f", central shear angle {m['shear_angle_deg']:.2f}°" if "shear_angle_deg" in m else ""
+        return f"clamp force {m['force_N']:.4g} N at {1e3 * m['extension_m']:.3g} mm extension{angle}"
     return (f"chord angle {m['chord_angle_deg']:.2f}°, tip drop {100 * m['tip_drop_m']:.2f} cm, "
             f"bending length {100 * m['bending_length_m']:.2f} cm")
 
@@ -166,8 +200,18 @@ def _cmd_drape(args):
     fabric = fabric_from_args(args)
     irregular = args.mesh == "delaunay"
     if args.scene == "cantilever":  # check the geometry before announcing the work
-        lab.cantilever_scene(args.length, args.width, args.direction, args.resolution,
-                             "delaunay" if irregular else "grid")
+        lab.cantilever_scene(**scene_arguments(args, "cantilever"), resolution=args.resolution,
+                             mesh="delaunay" if irregular else "grid")
+    elif args.scene in EXTENSIONS:
+        geometry = scene_arguments(args, args.scene)
+        if args.scene == "bias" and geometry["length"] < 2 * geometry["width"]:
+            raise UsageError("a bias-extension specimen must be at least twice as long as it is wide")
+        lab.pull_scene(**{"direction": "bias", **geometry}, resolution=args.resolution,
+                       mesh="delaunay" if irregular else "grid")
+        extension = EXTENSIONS[args.scene] if args.extension is None else args.extension
+        if not 0 < extension < geometry["length"]:
+            raise UsageError(f"--extension must be positive and smaller than the specimen's length "
+                             f"{geometry['length']} m, got {extension}")
     else:
         lab.cusick_scene(args.specimen_diameter, args.support_diameter, args.resolution, 0.0,
                          "delaunay" if irregular else "polar")

@@ -281,13 +281,17 @@ def pull_scene(length: float = 0.20, width: float = 0.05, direction: str = "warp
     u = cloth.uv[:, 0]
     held = (u <= 1e-9 * length) | (u >= length * (1 - 1e-9))
     with jax.ensure_compile_time_eval():  # see cantilever_scene
-        return cloth, Scene.build(cloth, held=held, gravity=(0.0, 0.0, 0.0))
+        # a flat specimen pulled in its plane stays flat: bending only keeps the sheared,
+        # unstretched cloth from buckling, and the compact stencils do that at half the cost
+        return cloth, Scene.build(cloth, held=held, gravity=(0.0, 0.0, 0.0),
+                                  bending="structured" if mesh == "grid" else "consistent")
 
 
 def _moving_clamp(cloth: meshing.Cloth, length: float) -> np.ndarray:
     return cloth.uv[:, 0] >= length * (1 - 1e-9)
 
 
+@eqx.filter_jit
 def clamp_force(scene: Scene, fabric: Fabric, positions: Float[Array, "N 3"], clamp,
                 direction=(1.0, 0.0, 0.0)) -> Float[Array, ""]:
     """The pull of the cloth on a clamp, N: Σ ∂E/∂x_i · direction over its particles

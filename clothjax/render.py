@@ -86,6 +86,22 @@ def render(drape, path: str | Path) -> None:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("z (m)")
         ax.legend(fontsize=8)
+    elif drape.kind in ("tensile", "bias"):
+        plt, fig = _figure(9, 4.2)
+        ax = fig.add_subplot(111)
+        gamma = np.asarray(lab.shear_angle(drape, "triangles"))
+        shading = ax.tripcolor(x[:, 0], x[:, 1], faces, facecolors=gamma, cmap="viridis", edgecolors="none")
+        fig.colorbar(shading, ax=ax, label="shear angle, degrees")
+        held = np.asarray(drape.held)
+        ax.plot(x[held, 0], x[held, 1], "s", color="0.2", ms=2, label="clamped")
+        m = drape.measures()
+        angle = f", central shear angle {m['shear_angle_deg']:.2f}°" if "shear_angle_deg" in m else ""
+        ax.set_title(f"{drape.kind}: clamp force {m['force_N']:.4g} N at {1e3 * m['extension_m']:.3g} mm{angle}",
+                     fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(fontsize=8, loc="upper right")
     else:
         plt, fig = _figure(6, 5)
         _surface(fig.add_subplot(111, projection="3d"), x, faces, 25, -60, "drape")

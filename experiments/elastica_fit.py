@@ -124,7 +124,7 @@ def fit_case(gamma: float, curve: np.ndarray, resolution: float | None) -> dict:
         "relerr": b_fit / b_true - 1.0, "chord_exact_deg": exact,
         "chord_fit_deg": float(lab.chord_angle(result.drapes[0])),
         "chord_true_B_deg": float(lab.chord_angle(forward)), "true_B_settled": bool(forward.converged),
-        "rms_m": float(result.rms_m[0]), "converged": bool(result.converged), "message": result.message,
+        "rms_m": float(result.rms[0]), "converged": bool(result.converged), "message": result.message,
         "n_points": len(points),
         "n_evals": int(result.n_evals) + (first["n_evals"] if first else 0),
         "seconds": float(result.seconds) + (first["seconds"] if first else 0.0),

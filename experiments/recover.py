@@ -167,7 +167,7 @@ def recover_one(index: int, spec: dict, noise: float, seed: int) -> dict:
             f"chord_{grain}_deg": strips[grain]["chord_deg"], f"fit_{grain}": fitted, f"stderr_{grain}": stderr,
             f"relerr_{grain}": fitted / true - 1.0,
             f"z_{grain}": (fitted - true) / stderr if stderr > 0 else float("nan"),
-            f"rms_{grain}_m": float(result.rms_m[g]),
+            f"rms_{grain}_m": float(result.rms[g]),
         })
     return record
 

@@ -5,18 +5,20 @@
     print(result.summary())
     result.save("fit.h5"); result.report("fit.png")
 
-`fit` takes one measurement, `fit_joint` several of one fabric (warp and weft strips and a
-Cusick drape). Targets are point clouds, meshes, files, or Cusick shadow contours/images
-(`fitting.load_target`). Gradients come from `jax.grad` through `clothjax.settle`; the
+`fit` takes one measurement, `fit_joint` several of one fabric (tensile and bias-extension
+records, warp and weft strips, a Cusick drape; `examples.fit_five` fits all five stiffnesses).
+Targets are point clouds, meshes, files, Cusick shadow contours/images
+(`fitting.load_target`), and force–extension records or shear angles (`ForceExtension`,
+`ShearAngles`, `read_readings`). Gradients come from `jax.grad` through `clothjax.settle`; the
 optimiser is `jax.scipy.optimize.minimize` (BFGS) in log-parameters.
 """
 
 from .examples import example_fabric, example_measurements
 from .calibrate import FitInterrupted, FitResult, IdentifiabilityWarning, fit, fit_joint, read_checkpoint
 from .parameters import FREE, Parameters
-from .targets import PointCloud, ShadowContour, check_units, load_target
+from .targets import ForceExtension, PointCloud, ShadowContour, ShearAngles, check_units, load_target, read_readings
 
 __all__ = [
-    "FREE", "FitInterrupted", "FitResult", "IdentifiabilityWarning", "Parameters", "PointCloud", "ShadowContour",
+    "FREE", "FitInterrupted", "ForceExtension", "ShearAngles", "read_readings", "FitResult", "IdentifiabilityWarning", "Parameters", "PointCloud", "ShadowContour",
     "check_units", "example_fabric", "example_measurements", "fit", "fit_joint", "load_target", "read_checkpoint",
 ]

@@ -97,23 +97,36 @@ class Problem(eqx.Module):
     """The free parameters and the measurement terms: residuals and loss as functions of
     the log-factors x (p,).
 
-    The optimiser sees y with x = center + radius·tanh(y / radius): the first search may
-    roam ×/÷ 1000 from the start (radius `LIMIT`), restarts stay within `RESTART_RADIUS`
-    of where they begin (`around`)."""
+    The optimiser sees y with x = center + radius·tanh(scale·y / radius): the first search
+    may roam ×/÷ 1000 from the start (radius `LIMIT`), restarts stay within
+    `RESTART_RADIUS` of where they begin (`around`). `scale` (p,) makes the loss's
+    curvature about one in every y (`variable_scale`): BFGS starts from the identity
+    Hessian, and parameters that the data fix to 0.3 % and to 10 % would otherwise take it
+    tens of evaluations to tell apart."""
 
     params: Parameters
     terms: tuple[Term, ...]
     center: Float[Array, " p"]
     radius: Float[Array, ""]
+    scale: Float[Array, " p"]
 
-    def __init__(self, params: Parameters, terms: tuple[Term, ...], center=None, radius=LIMIT):
+    def __init__(self, params: Parameters, terms: tuple[Term, ...], center=None, radius=LIMIT, scale=None):
         self.params, self.terms = params, tuple(terms)
         self.center = jnp.zeros(params.size) if center is None else jnp.asarray(center, dtype=float)
         self.radius = jnp.asarray(radius, dtype=float)
+        self.scale = jnp.ones(params.size) if scale is None else jnp.asarray(scale, dtype=float)
 
     def around(self, x, radius: float) -> "Problem":
         """The same problem searched within `radius` (log-factor) of x."""
-        return Problem(self.params, self.terms, x, radius)
+        return Problem(self.params, self.terms, x, radius, self.scale)
+
+    def rescaled(self, scale) -> "Problem":
+        """The same problem with the optimiser's variables scaled by `scale` (p,)."""
+        return Problem(self.params, self.terms, self.center, self.radius, scale)
+
+    @property
+    def n_residuals(self) -> int:
+        return sum(t.size for t in self.terms)
 
     @property
     def size(self) -> int:
@@ -146,7 +159,7 @@ class Problem(eqx.Module):
         r, grads, shapes = [], [], []
         for t in self.terms:
             drape = t.drape(fabric) if t.in_lab else None
-            if drape is not None and not bool(drape.converged):
+            if drape is not None and not bool(jnp.all(drape.converged)):
                 r_t, g_t, shape = np.full(t.size, np.nan), 0.0, drape.positions
             else:
                 r_t, g_t, shape = _evaluate_term(self.params, t, x, None if drape is None else drape.positions)
@@ -161,15 +174,16 @@ class Problem(eqx.Module):
 
     def bounded(self, y):
         """x from the optimiser's y."""
-        return self.center + self.radius * jnp.tanh(y / self.radius)
+        return self.center + self.radius * jnp.tanh(self.scale * y / self.radius)
 
     def bounded_slope(self, y) -> np.ndarray:
         """dx/dy (p,), elementwise."""
-        return 1.0 - np.tanh(np.asarray(y) / float(self.radius)) ** 2
+        scale = np.asarray(self.scale)
+        return scale * (1.0 - np.tanh(scale * np.asarray(y) / float(self.radius)) ** 2)
 
     def unbounded(self, x):
         c, r = np.asarray(self.center), float(self.radius)
-        return jnp.asarray(r * np.arctanh(np.clip((np.asarray(x) - c) / r, -0.999, 0.999)))
+        return jnp.asarray(r * np.arctanh(np.clip((np.asarray(x) - c) / r, -0.999, 0.999)) / np.asarray(self.scale))
 
 
 def _term_evaluation(params: Parameters, term: Term, x, settled):
@@ -200,6 +214,35 @@ def _follow(problem: Problem, shapes) -> Problem:
     terms = tuple(t if t.start is None else eqx.tree_at(lambda t: t.start, t, np.asarray(s))
                   for t, s in zip(problem.terms, shapes))
     return eqx.tree_at(lambda p: p.terms, problem, terms)
+
+
+SCALE_STEP = 0.01
+"""Step in log-parameters of the finite differences that estimate the variable scaling."""
+
+
+def variable_scale(problem: Problem, x, r=None, stderr=None) -> np.ndarray:
+    """Scaling s (p,) of the optimiser's variables, x = s·y near the start, such that the
+    loss ½ mean r² has a curvature of about one in every y.
+
+    From `stderr` (the log-factors' standard errors, e.g. an earlier fit's relative
+    standard errors; the loss's curvature in x_i is about 1 / (M σ_i²)) if given, else from
+    the Gauss–Newton diagonal Σ_r (∂r/∂x_i)² / M by one-sided differences at x (one
+    evaluation per parameter; `r`: the residuals at x if already known). At most 1: a
+    parameter the data hardly constrain keeps the unscaled variable."""
+    M = problem.n_residuals
+    if stderr is not None:
+        sd = np.asarray(stderr, dtype=float)
+        return np.where(np.isfinite(sd) & (sd > 0), np.minimum(sd * np.sqrt(M), 1.0), 1.0)
+    x = np.asarray(x, dtype=float)
+    r = problem.evaluate(x)[0] if r is None else np.asarray(r)
+    s = np.ones(problem.size)
+    for i in range(problem.size):
+        ri = problem.evaluate(x + SCALE_STEP * np.eye(problem.size)[i])[0]
+        ok = np.isfinite(ri) & np.isfinite(r)
+        curvature = np.sum(((ri - r)[ok] / SCALE_STEP) ** 2) / M
+        if curvature > 0:
+            s[i] = min(1.0 / np.sqrt(curvature), 1.0)
+    return s
 
 
 _EVALUATORS: dict[int, Callable] = {}
@@ -348,7 +391,8 @@ class FitResult:
         identifiable: per free parameter, whether its relative standard error is below
             `UNIDENTIFIABLE`.
         loss: ½ mean squared robust residual at the optimum (≈ ½ if the model fits to the noise).
-        rms_m: root-mean-square residual distance per term, m.
+        rms: root-mean-square residual per term, in the term's unit (`Term.unit`: m for
+            shapes, N for forces, degrees for shear angles).
         history: one record per loss evaluation: eval, loss, and the fabric's SI attributes.
         n_evals: drapes simulated (optimiser evaluations + the uncertainty Jacobian).
         seconds: wall-clock time.
@@ -367,7 +411,7 @@ class FitResult:
     correlation: np.ndarray
     identifiable: dict
     loss: float
-    rms_m: list
+    rms: list
     history: list
     n_evals: int
     seconds: float
@@ -503,13 +547,14 @@ def fit_joint(
     noise: float = 5e-4,
     starts: int = 1,
     maxiter: int = 40,
-    gtol: float = 1e-6,
+    gtol: float | None = None,
     progress: Callable[[dict], None] | None = None,
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
     should_stop: Callable[[], bool] | None = None,
     uncertainty: bool = True,
     fold_repeats: int = FOLD_REPEATS,
+    scale: dict | None = None,
 ) -> FitResult:
     """Fit one fabric to several measurements at once.
 
@@ -526,7 +571,9 @@ def fit_joint(
             uncertainties use each term's residual variance, but never less than this.
         starts: optimisations from this many start points (the given one and random
             ×/÷ e perturbations); the best is kept.
-        maxiter, gtol: BFGS iterations and gradient tolerance (on the loss in log-factors).
+        maxiter, gtol: BFGS iterations and gradient tolerance (on the loss in the scaled
+            variables, where its curvature is about one). Default gtol: statistically
+            negligible, a quasi-Newton step would lower χ² = Σ r² by less than 0.01.
         progress: called with a record (eval, loss, fabric attributes) after each evaluation.
         checkpoint: HDF5 path where the best point so far and the history are kept
             (atomically rewritten after each evaluation); `resume=True` continues from it.
@@ -537,6 +584,10 @@ def fit_joint(
         fold_repeats: fresh fold patterns per Cusick term simulated at the optimum; their
             effect on the fit is part of the stderr (0: leave it out, which understates
             the uncertainty of a fit that relies on a Cusick drape).
+        scale: expected relative standard errors of free parameters by name (e.g. the
+            `relative_stderr()` of earlier fits of the same fabric): they scale the
+            optimiser's variables (`variable_scale`). Parameters not named are scaled by
+            one-sided differences at the start (one evaluation of every term each).
     """
     t0 = time.perf_counter()
     free = check_free(free)
@@ -565,9 +616,20 @@ def fit_joint(
     problem = Problem(params, tuple(terms))
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)
+    known = {} if scale is None else dict(scale)
+    for name in known:
+        if name not in free:
+            raise ValueError(f"scale names {name!r}, which is not a free parameter")
+    sd = np.array([float(np.max(np.atleast_1d(known[n]))) if n in known else np.nan for n in free])
+    s, n_scale = variable_scale(problem, x0, stderr=sd), 0
+    if not np.all(np.isfinite(sd)):
+        s, n_scale = np.where(np.isfinite(sd), s, variable_scale(problem, x0)), params.size + 1
+    problem = problem.rescaled(s)
 
     # a loss change below 0.005 / (number of residuals) moves χ² = 2 M L by less than 0.01
-    negligible = 0.005 / sum(t.size for t in problem.terms)
+    negligible = 0.005 / problem.n_residuals
+    if gtol is None:
+        gtol = float(np.sqrt(2 * negligible))  # |g| in the scaled variables, curvature ≈ 1
     recorder = _Recorder(problem, progress, checkpoint, should_stop, history)
     best, nfev, message = None, 0, ""
 
@@ -621,7 +683,7 @@ def fit_joint(
         if np.max(np.abs(x - formed_at)) <= FOLD_MOVE:
             break
         fitted_now = params.fabric(jnp.asarray(x))
-        refolded = Problem(params, tuple(refold(t, fitted_now) for t in best[1].terms))
+        refolded = Problem(params, tuple(refold(t, fitted_now) for t in best[1].terms), scale=best[1].scale)
         best, formed_at = optimise(refolded.around(x, FOLD_RADIUS), x), x
     best, problem = best
     x = np.asarray(problem.bounded(best.x))
@@ -629,7 +691,7 @@ def fit_joint(
     # op, they cost 3 s of small compilations (the second solve of each drape, 0.06 s)
     r = problem.evaluate(x)[0]
     drapes = problem.drapes(jnp.asarray(x))
-    settled = all(bool(d.converged) for d in drapes) and np.all(np.isfinite(r))
+    settled = all(bool(jnp.all(d.converged)) for d in drapes) and np.all(np.isfinite(r))
     status = int(best.status)
     grad_inf = float(np.max(np.abs(np.asarray(best.jac)))) if best.jac is not None else np.inf
     # BFGS's line search fails where the loss is flat to round-off (or to the kinks of a
@@ -662,8 +724,8 @@ def fit_joint(
            for t, rows in zip(problem.terms, problem.term_rows())]
     result = FitResult(
         fabric=fitted, free=free, values=values, stderr=stderr, correlation=corr, identifiable=identifiable,
-        loss=float(0.5 * np.mean(r**2)) if settled else float("nan"), rms_m=rms, history=recorder.history,
-        n_evals=nfev + n_jac + len(history), seconds=time.perf_counter() - t0, converged=bool(converged),
+        loss=float(0.5 * np.mean(r**2)) if settled else float("nan"), rms=rms, history=recorder.history,
+        n_evals=nfev + n_jac + n_scale + len(history), seconds=time.perf_counter() - t0, converged=bool(converged),
         message=message, drapes=drapes, targets=tuple(np.asarray(t.data) for t in problem.terms),
         terms=problem.terms,
     )
@@ -681,7 +743,7 @@ def _warn_single_strip(problem: Problem) -> None:
 
 
 def fit(scene: str | Callable, target, *, fabric: Fabric, free: Sequence[str] | str = ("bend",),
-        noise: float = 5e-4, starts: int = 1, maxiter: int = 40, gtol: float = 1e-6,
+        noise: float = 5e-4, starts: int = 1, maxiter: int = 40, gtol: float | None = None,
         progress: Callable[[dict], None] | None = None, checkpoint=None, resume: bool = False,
         should_stop=None, **scene_kwargs) -> FitResult:
     """Fit the free parameters of `fabric` to one measurement.

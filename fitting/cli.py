@@ -12,17 +12,26 @@ import sys
 import time
 from pathlib import Path
 
-from clothjax.cli import (UsageError, add_fabric_arguments, add_geometry_arguments, describe, fabric_from_args,
-                          number)
+from clothjax.cli import (SCENES, UsageError, add_fabric_arguments, add_geometry_arguments, describe,
+                          fabric_from_args, number, scene_arguments)
 
 
 def register(sub) -> None:
     """Add `fit` and `demo` to the `clothjax` command's subparsers."""
     fit = sub.add_parser("fit", help="calibrate a fabric to a measured drape (writes .h5 + .png report)")
-    fit.add_argument("scene", choices=["cantilever", "cusick"])
-    fit.add_argument("--target", required=True,
-                     help="measurement: scan (.ply .obj .stl .xyz .csv .h5, m) or Cusick shadow "
-                          "(radii .csv/.h5, or an image with --pixel-size)")
+    fit.add_argument("scene", choices=SCENES)
+    fit.add_argument("--target",
+                     help="measurement: scan (.ply .obj .stl .xyz .csv .h5, m; of a pulled specimen with "
+                          "--extension) or Cusick shadow (radii .csv/.h5, or an image with --pixel-size)")
+    fit.add_argument("--force-extension", metavar="FILE",
+                     help="tensile or bias: the testing machine's record, two columns extension (m) and "
+                          "force (N) in .csv/.txt, or datasets extension and force in .h5")
+    fit.add_argument("--shear-angles", metavar="FILE",
+                     help="bias: central shear angles, two columns extension (m) and angle (degrees)")
+    fit.add_argument("--extension", type=number, help="tensile or bias: the extension (m) at which --target was scanned")
+    fit.add_argument("--force-noise", type=number, default=0.005,
+                     help="noise of each force reading, relative (default 0.005: a class 0.5 machine)")
+    fit.add_argument("--angle-noise", type=number, default=1.0, help="noise of the shear angles, degrees (default 1)")
     fit.add_argument("--out", required=True, help="fit result, .h5 (the report goes next to it as .png)")
     fit.add_argument("--free", default="bend", help="parameters to fit, comma-separated (default bend): "
                      "density, stretch, stretch_warp, stretch_weft, shear, bend, bend_warp, bend_weft")
@@ -103,6 +112,11 @@ def _run_fit(measurements, fabric, free, out: Path, resume=False, **options) -> 
     result = _run_interruptible(lambda should_stop: fit_joint(
         measurements, fabric=fabric, free=free, progress=_FitProgress(free),
         checkpoint=checkpoint, resume=resume, should_stop=should_stop, **options))
+    return _finish_fit(result, out, report, checkpoint)
+
+
+def _finish_fit(result, out: Path, report: Path, checkpoint: Path) -> int:
+    """Write the fit and its report, print the summary; exit status 3 if it did not converge."""
     result.save(out)
     result.report(report)
     checkpoint.unlink(missing_ok=True)
@@ -116,52 +130,69 @@ def _run_fit(measurements, fabric, free, out: Path, resume=False, **options) -> 
 
 def _cmd_fit(args) -> int:
     from . import check_units, load_target, parameters
+    from .targets import read_readings
 
     out = Path(args.out)
     _fit_outputs(out)
     parameters.check_free(args.free)
-    kwargs = {"noise": args.noise}
-    if args.scene == "cantilever":
-        kwargs.update(length=args.length, width=args.width, direction=args.direction)
-    else:
-        kwargs.update(specimen_diameter=args.specimen_diameter, support_diameter=args.support_diameter)
-        if args.pixel_size is not None:
+    pull = args.scene in ("tensile", "bias")
+    if not pull and (args.force_extension or args.shear_angles or args.extension is not None):
+        raise UsageError(f"--force-extension, --shear-angles and --extension are for the tensile and bias tests, "
+                         f"not {args.scene}")
+    if args.shear_angles and args.scene != "bias":
+        raise UsageError("--shear-angles are a bias-extension measurement")
+    if not (args.target or args.force_extension or args.shear_angles):
+        raise UsageError("nothing to fit: give --target" + (", --force-extension or --shear-angles" if pull else ""))
+    if pull and args.target and args.extension is None:
+        raise UsageError("a scan of a pulled specimen (--target) needs the --extension (m) it was taken at")
+    for name, value in (("--force-noise", args.force_noise), ("--angle-noise", args.angle_noise),
+                        ("--noise", args.noise)):
+        if not (value > 0 and value < float("inf")):
+            raise UsageError(f"{name} must be a positive number, got {value}")
+    geometry = scene_arguments(args, args.scene)
+    measurements = []
+    # fail on the measurements before announcing any work
+    if args.target:
+        kwargs = {**geometry, "noise": args.noise}
+        if args.pixel_size is not None and args.scene == "cusick":
             kwargs["pixel_size"] = args.pixel_size
-    target = load_target(args.target, pixel_size=args.pixel_size)
-    # fail on the measurement before announcing any work
-    scale = args.length if args.scene == "cantilever" else args.specimen_diameter / 2
-    check_units(target, scale, what=f"the {args.scene} scene")
-    return _run_fit([(args.scene, target, kwargs)], fabric_from_args(args), args.free, out, resume=args.resume,
+        if pull:
+            kwargs["extension"] = args.extension
+        target = load_target(args.target, pixel_size=args.pixel_size)
+        scale = geometry["specimen_diameter"] / 2 if args.scene == "cusick" else geometry["length"]
+        check_units(target, scale, what=f"the {args.scene} scene")
+        measurements.append((args.scene, target, kwargs))
+    if args.force_extension:
+        measurements.append((args.scene, read_readings(args.force_extension, "force"),
+                             {**geometry, "relative_noise": args.force_noise}))
+    if args.shear_angles:
+        measurements.append((args.scene, read_readings(args.shear_angles, "angle"),
+                             {**geometry, "noise": args.angle_noise}))
+    return _run_fit(measurements, fabric_from_args(args), args.free, out, resume=args.resume,
                     starts=args.starts, maxiter=args.maxiter)
 
 
-DEMO_FREE = ("bend_warp", "bend_weft")
-
-
 def _cmd_demo(args) -> int:
-    from . import example_fabric, example_measurements, fit_joint
+    from . import example_fabric, example_measurements
+    from .examples import FIVE, fit_five
 
     out = Path(args.out_dir)
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     truth = example_fabric()
-    # the lab knows the weight and (from KES-F) the in-plane stiffnesses; bending starts
-    # from a generic guess
-    start = truth.replace(bend=3e-5)
-    print("clothjax demo: calibrating a cotton from its built-in measurements (warp and weft cantilever "
-          "scans, a Cusick shadow); the first run spends a minute compiling", file=sys.stderr)
-    measurements = example_measurements()
-    # the strips alone fix the rigidities quickly; the joint fit with the Cusick drape then
-    # starts close to its optimum (each Cusick evaluation costs a 2,142-particle drape)
-    strips = [m for m in measurements if m[0] == "cantilever"]
-    print("clothjax demo: 1/2 warp and weft strips", file=sys.stderr)
-    start = fit_joint(strips, fabric=start, free=DEMO_FREE, progress=_FitProgress(DEMO_FREE),
-                              uncertainty=False).fabric
-    print("clothjax demo: 2/2 strips and Cusick drape together", file=sys.stderr)
-    code = _run_fit(measurements, start, DEMO_FREE, out / "fit.h5")
-    t = truth.bend.tolist()
-    print(f"(the example was simulated with bend {t[0]:.3g}/{t[1]:.3g} N·m, shear {float(truth.shear):g} N/m)")
+    # the lab knows the fabric's weight; everything else starts from generic guesses
+    start = truth.replace(stretch=truth.stretch * 0 + 1e4, shear=truth.shear * 0 + 150.0, bend=truth.bend * 0 + 3e-5)
+    print("clothjax demo: calibrating a cotton's five stiffnesses from its built-in measurements (warp and "
+          "weft tensile tests, a bias-extension test, warp and weft cantilever scans, a Cusick shadow); "
+          "the first run spends a few minutes compiling", file=sys.stderr)
+    report, checkpoint = _fit_outputs(out / "fit.h5")
+    result = _run_interruptible(lambda should_stop: fit_five(
+        example_measurements(), start, progress=_FitProgress(FIVE),
+        stage=lambda i, text: print(f"clothjax demo: {i}/3 {text}", file=sys.stderr),
+        checkpoint=checkpoint, should_stop=should_stop))
+    code = _finish_fit(result, out / "fit.h5", report, checkpoint)
+    s, b = truth.stretch.tolist(), truth.bend.tolist()
+    print(f"(the example was simulated with stretch {s[0]:g}/{s[1]:g} N/m, shear {float(truth.shear):g} N/m, "
+          f"bend {b[0]:.3g}/{b[1]:.3g} N·m)")
     return code
-
-

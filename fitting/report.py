@@ -12,15 +12,21 @@ from clothjax import lab
 from clothjax.drape import atomic_path, fabric_attributes
 from clothjax.fabric import GRAVITY, KES_B, KES_G, KES_TENSILE_LOAD
 
-from . import losses
-from .terms import N_ANGLES, shadow_quantiles
+from .terms import shadow_quantiles
 
 
 def _describe_term(t) -> str:
     name = t.scene if isinstance(t.scene, str) else getattr(t.scene, "__name__", "custom scene")
     kw = dict(t.kwargs)
     extra = f" {kw['direction']}" if "direction" in kw else ""
-    return f"{name}{extra} ({'shadow contour' if t.kind == 'contour' else f'{t.size} points'})"
+    what = {"contour": "shadow contour", "force": f"force at {t.size} extensions",
+            "angle": f"shear angle at {t.size} extensions"}.get(t.kind, f"{t.size} points")
+    return f"{name}{extra} ({what})"
+
+
+def _amount(value: float, unit: str) -> str:
+    """A residual in its unit, scaled for reading (mm for lengths)."""
+    return f"{1e3 * value:.3g} mm" if unit == "m" else f"{value:.3g} {'°' if unit == 'deg' else unit}"
 
 
 def _lab_units(name: str, value: float, sd: float, density: float) -> str:
@@ -64,7 +70,7 @@ def summary(result) -> str:
         flag = "" if result.identifiable[name] else "   <- NOT IDENTIFIABLE from these data"
         lines.append(f"  {label:13s} = {value:.4g} ± {sd:.2g} {UNITS[name.split('_')[0]]} ({rel}); "
                      f"{_lab_units(name, value, sd, density)}{flag}")
-    rms = ", ".join(f"{1e3 * r:.3g} mm" for r in result.rms_m)
+    rms = ", ".join(_amount(r, t.unit) for r, t in zip(result.rms, result.terms))
     lines.append(f"  loss {result.loss:.4g}; rms residual per measurement: {rms}; "
                  f"{result.n_evals} drapes in {result.seconds:.1f} s")
     return "\n".join(lines)
@@ -99,13 +105,14 @@ def save_h5(result, path: Path) -> Path:
         if hist:
             for key in hist[0]:
                 f.create_dataset(f"history/{key}", data=np.array([h[key] for h in hist]))
-        for i, (t, d, target, rms) in enumerate(zip(result.terms, result.drapes, result.targets, result.rms_m)):
+        for i, (t, d, target, rms) in enumerate(zip(result.terms, result.drapes, result.targets, result.rms)):
             g = f.create_group(f"terms/{i}")
             g.attrs["scene"] = t.scene if isinstance(t.scene, str) else getattr(t.scene, "__name__", "custom")
             g.attrs["kwargs"] = json.dumps({k: v for k, v in t.kwargs}, default=str)
             g.attrs["kind"] = t.kind
-            g.attrs["noise_m"] = float(t.noise)
-            g.attrs["rms_residual_m"] = rms
+            g.attrs["unit"] = t.unit
+            g.create_dataset("noise", data=np.asarray(t.noise))
+            g.attrs["rms_residual"] = rms
             g.create_dataset("target", data=np.asarray(target))
             g.create_dataset("positions", data=np.asarray(d.positions))
             g.create_dataset("faces", data=np.asarray(d.faces))
@@ -113,11 +120,24 @@ def save_h5(result, path: Path) -> Path:
     return path
 
 
-def _residual_distances(term, drape, target) -> np.ndarray:
-    if term.kind == "contour":
-        _, r = lab.shadow_profile(drape, N_ANGLES)
-        return np.asarray(shadow_quantiles(r)) - np.asarray(target)
-    return np.asarray(losses.point_to_surface(np.asarray(target), drape.positions, drape.faces))
+def _plot_readings(ax, ax_r, term, drape, target, title: str):
+    """A pull test's readings against extension (measured ± noise, fitted), and their
+    residuals in units of the noise."""
+    e = 1e3 * np.atleast_1d(np.asarray(drape.extension))
+    label = {"force": "clamp force, N", "angle": "central shear angle, degrees"}[term.kind]
+    noise = np.broadcast_to(np.asarray(term.noise), np.shape(target))
+    fitted = np.asarray(target) + np.asarray(term.differences(drape))
+    ax.errorbar(e, target, yerr=noise, fmt="ko", ms=3, label="measured (± noise)")
+    ax.plot(e, fitted, "C1s-", ms=3, label="fitted")
+    ax.set_xlabel("extension, mm")
+    ax.set_ylabel(label)
+    ax.set_title(f"{title}: measured vs fitted")
+    ax.legend(loc="best", fontsize=8)
+    ax_r.axhline(0.0, color="0.6", lw=0.8)
+    ax_r.plot(e, (fitted - np.asarray(target)) / noise, "C1o-", ms=3)
+    ax_r.set_xlabel("extension, mm")
+    ax_r.set_ylabel("(fitted − measured) / noise")
+    ax_r.set_title("residuals")
 
 
 def report_png(result, path: Path) -> Path:
@@ -136,8 +156,11 @@ def report_png(result, path: Path) -> Path:
     for row, (t, d, target) in enumerate(zip(result.terms, result.drapes, result.targets)):
         ax, ax_r = axes[row]
         p = np.asarray(d.positions)
-        res = _residual_distances(t, d, target)
         title = _describe_term(t)
+        if t.kind in ("force", "angle"):
+            _plot_readings(ax, ax_r, t, d, target, title)
+            continue
+        res = np.asarray(t.differences(d))
         if t.kind == "contour":
             theta, r = lab.shadow_profile(d, 360)
             th, r = np.asarray(theta), np.asarray(r)

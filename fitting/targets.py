@@ -1,10 +1,16 @@
 """Fabric measurements that the fitting code fits against, read and validated.
 
-Two kinds of target, both in metres:
+Shapes, in metres:
 
 - `PointCloud`: surface points from a 3D scan (unordered, usually partial).
 - `ShadowContour`: the outline of a Cusick drape's shadow, as polar radii about the
   support axis (what a drape meter photographs).
+
+And the readings of the tensile and bias-extension tests:
+
+- `ForceExtension`: a testing machine's record, clamp displacements (m) and forces (N).
+- `ShearAngles`: the central shear angle of a bias-extension specimen (degrees, measured
+  on a photograph) at clamp displacements (m).
 
 `load_target` turns whatever a lab hands over (arrays, trimesh objects, mesh/point files,
 text tables, HDF5 files, shadow photographs) into one of these; `check_units` catches
@@ -20,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PointCloud", "ShadowContour", "load_target", "check_units"]
+__all__ = ["ForceExtension", "PointCloud", "ShadowContour", "ShearAngles", "check_units", "load_target",
+           "read_readings"]
 
 TWO_PI = 2.0 * math.pi
 MESH_FORMATS = (".ply", ".obj", ".stl", ".off", ".glb")
@@ -156,6 +163,94 @@ class ShadowContour:
             frac = np.where(d_in > d_out, (d_in - 0.5) / np.maximum(d_in - d_out, 1e-12), 0.5)
             radius[chunk] = s[last] + step * np.clip(frac, 0.0, 1.0)
         return cls(theta=theta, radius=radius * pixel_size)
+
+
+def _readings(extension, values, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """Validated (K,) extensions (m) and readings of a pull test, sorted by extension."""
+    try:
+        e = np.atleast_1d(np.asarray(extension, dtype=np.float64))
+        v = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} readings must be numbers") from None
+    if e.ndim != 1 or e.shape != v.shape or e.size == 0:
+        raise ValueError(f"{what}: extensions and readings must be 1-D of one length, got shapes {e.shape} and {v.shape}")
+    if not np.all(np.isfinite(e)) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{what} readings contain NaN or infinite values")
+    if np.any(e <= 0):
+        raise ValueError(f"{what}: extensions must be positive clamp displacements in m, got {e.min():g}")
+    if len(np.unique(e)) != e.size:
+        raise ValueError(f"{what}: an extension is listed twice")
+    order = np.argsort(e)
+    return frozen_array(e[order]), frozen_array(v[order])
+
+
+@dataclasses.dataclass(frozen=True)
+class ForceExtension:
+    """A tensile or bias-extension test's record: the clamp force at each clamp displacement.
+
+    extension: (K,) m, > 0, distinct (stored ascending). force: (K,) N, finite (the pull
+    on the moving clamp, positive in tension)."""
+
+    extension: np.ndarray
+    force: np.ndarray
+
+    def __post_init__(self):
+        e, f = _readings(self.extension, self.force, "force-extension")
+        object.__setattr__(self, "extension", e)
+        object.__setattr__(self, "force", f)
+
+
+@dataclasses.dataclass(frozen=True)
+class ShearAngles:
+    """Central-zone shear angles of a bias-extension specimen (e.g. from photographs).
+
+    extension: (K,) m, > 0, distinct (stored ascending). angle: (K,) degrees, finite."""
+
+    extension: np.ndarray
+    angle: np.ndarray
+
+    def __post_init__(self):
+        e, a = _readings(self.extension, self.angle, "shear-angle")
+        if np.any(np.abs(a) >= 90):
+            raise ValueError(f"shear angles must be in degrees between -90 and 90, got {np.abs(a).max():g}")
+        object.__setattr__(self, "extension", e)
+        object.__setattr__(self, "angle", a)
+
+
+def read_readings(path, kind: str = "force") -> ForceExtension | ShearAngles:
+    """A pull test's readings from a two-column text table (.csv, .txt: extension in m,
+    then force in N or shear angle in degrees; header lines skipped) or an HDF5 file
+    (datasets 'extension' and 'force' or 'shear_angle'). `kind`: "force" or "angle"."""
+    if kind not in ("force", "angle"):
+        raise ValueError(f"kind must be 'force' or 'angle', got {kind!r}")
+    cls, column = (ForceExtension, "force") if kind == "force" else (ShearAngles, "shear_angle")
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such file: {path}")
+    suffix = path.suffix.lower()
+    try:
+        if suffix in HDF5_FORMATS:
+            import h5py
+
+            with h5py.File(path, "r") as f:
+                if "extension" not in f or column not in f:
+                    raise NoTarget(f"{path} needs datasets 'extension' and {column!r}")
+                e, v = f["extension"][...], f[column][...]
+        elif suffix in (".csv", ".txt"):
+            table = read_table(path)["array"]
+            if table.ndim != 2 or table.shape[1] != 2:
+                raise NoTarget(f"{path} must have two columns (extension m, {'force N' if kind == 'force' else 'angle deg'})")
+            e, v = table[:, 0], table[:, 1]
+        else:
+            raise NoTarget(f"unknown readings format {suffix!r} for {path}: use .csv, .txt or .h5")
+    except NoTarget as e:
+        raise ValueError(str(e)) from None
+    except Exception as e:  # noqa: BLE001 - one line for the user
+        raise ValueError(f"cannot read {path}: {str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}") from None
+    try:
+        return cls(e, v)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
 
 
 def shadow_darkness(image: np.ndarray) -> np.ndarray:

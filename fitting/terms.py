@@ -1,11 +1,16 @@
 """One measurement of a fabric and how far a simulated drape is from it.
 
-A `Term` ties a scene (`"cantilever"`, `"cusick"` or a callable `fabric -> Drape`) to a
-target (`PointCloud` or `ShadowContour`) and gives the residual vector, in units of the
-measurement noise, that the fit drives to zero:
+A `Term` ties a scene (`"cantilever"`, `"cusick"`, `"tensile"`, `"bias"` or a callable
+`fabric -> Drape`) to a target (`PointCloud`, `ShadowContour`, `ForceExtension` or
+`ShearAngles`) and gives the residual vector, in units of the measurement noise, that the
+fit drives to zero:
 
-- a point cloud against a cantilever or a custom scene: robust point-to-surface distances
-  of every measured point (one-sided, so partial scans are fine);
+- a point cloud against a cantilever, a pulled specimen or a custom scene: robust
+  point-to-surface distances of every measured point (one-sided, so partial scans are fine);
+- a force–extension record against the tensile or bias-extension test: the simulated clamp
+  force at each extension minus the reading, N (noise: `FORCE_NOISE` of each reading
+  unless given);
+- central shear angles against the bias-extension test, degrees (noise `ANGLE_NOISE`);
 - anything against a Cusick scene, whose folds form at random angles and in a pattern no
   simulation reproduces exactly: block means of the sorted radii of the shadow
   (`shadow_quantiles`, invariant to rotation, mirroring and where the folds fell). A 3D
@@ -27,9 +32,22 @@ from jaxtyping import Array, Float, Int
 from clothjax import Drape, Fabric, lab
 
 from . import losses
-from .targets import ShadowContour, check_units, load_target
+from .targets import ForceExtension, ShadowContour, ShearAngles, check_units, load_target
 
-SCENES = ("cantilever", "cusick")
+SCENES = ("cantilever", "cusick", "tensile", "bias")
+
+PULL_SCENES = ("tensile", "bias")
+"""The scenes that pull a specimen between two clamps (`lab.tensile`, `lab.bias_extension`)."""
+
+FORCE_NOISE = 0.005
+"""Default noise of a force reading, relative to the reading: a class 0.5 testing machine
+(ISO 7500-1) reads within ±0.5 %."""
+
+ANGLE_NOISE = 1.0
+"""Default noise of a shear angle measured on a photograph, degrees."""
+
+UNITS = {"points": "m", "contour": "m", "force": "N", "angle": "deg"}
+"""The unit of each kind of term's data, noise and residual distances."""
 
 N_ANGLES = 360
 """Angles at which shadow contours are compared."""
@@ -70,6 +88,10 @@ def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, 
         return lab.cantilever(fabric, throw=False, start=start, **kw)
     if scene == "cusick":
         return lab.cusick(fabric, throw=False, start=start, **kw)
+    if scene == "tensile":
+        return lab.tensile(fabric, throw=False, start=start, **kw)
+    if scene == "bias":
+        return lab.bias_extension(fabric, throw=False, start=start, **kw)
     return scene(fabric, **kw)
 
 
@@ -86,6 +108,8 @@ def _scene_scale(scene, kwargs: dict, drape: Drape | None) -> float:
         return float(kwargs.get("length", 0.15))
     if scene == "cusick":
         return float(kwargs.get("specimen_diameter", 0.30)) / 2
+    if scene in PULL_SCENES:
+        return float(kwargs.get("length", 0.20 if scene == "tensile" else 0.30))
     p = np.asarray(drape.positions)
     return float(np.max(p.max(0) - p.min(0)))
 
@@ -94,12 +118,14 @@ class Term(eqx.Module):
     """A measurement and its residuals.
 
     Attributes:
-        scene: "cantilever", "cusick" or a callable fabric -> Drape (static).
+        scene: one of `SCENES` or a callable fabric -> Drape (static).
         kwargs: the scene's keyword arguments as sorted (name, value) pairs (static).
-        kind: "points" or "contour" (static).
-        data: (M, 3) measured points, m, or (QUANTILES,) shadow summary, m.
-        noise: measurement noise σ, m: residuals are distances / σ. For a shadow it
-            includes the spread between repeats of the test (fold patterns differ).
+        kind: "points", "contour", "force" or "angle" (static; units in `UNITS`).
+        data: (M, 3) measured points, m; (QUANTILES,) shadow summary, m; (K,) forces, N;
+            or (K,) central shear angles, degrees.
+        noise: measurement noise σ in the data's units, () or one per datum: residuals are
+            differences / σ. For a shadow it includes the spread between repeats of the
+            test (fold patterns differ).
         start: for Cusick, a drape whose folds every evaluation continues from, so the loss
             is smooth in the fabric (re-forming folds from scratch would jump between fold
             patterns of the multistable specimen).
@@ -120,6 +146,11 @@ class Term(eqx.Module):
         return int(self.data.shape[0])
 
     @property
+    def unit(self) -> str:
+        """The unit of the data, the noise and the residual distances."""
+        return UNITS[self.kind]
+
+    @property
     def in_lab(self) -> bool:
         """Whether the scene is one of `SCENES` (which can differentiate a drape settled earlier)."""
         return isinstance(self.scene, str)
@@ -134,12 +165,19 @@ class Term(eqx.Module):
     def residuals(self, drape: Drape) -> Float[Array, " M"]:
         """Robust residuals (units of the noise) of `drape` against the measurement; NaN
         where the drape did not settle."""
+        return jnp.where(jnp.all(drape.converged), losses.robust(self.differences(drape) / self.noise), jnp.nan)
+
+    def differences(self, drape: Drape) -> Float[Array, " M"]:
+        """Simulated minus measured, in the data's units (`unit`); for a point cloud the
+        (non-negative) distance of each point to the drape's surface."""
         if self.kind == "contour":
             _, r = lab.shadow_profile(drape, N_ANGLES)
-            raw = (shadow_quantiles(r) - self.data) / self.noise
-        else:
-            raw = losses.point_to_surface(self.data, drape.positions, drape.faces) / self.noise
-        return jnp.where(drape.converged, losses.robust(raw), jnp.nan)
+            return shadow_quantiles(r) - self.data
+        if self.kind == "force":
+            return drape.force - self.data
+        if self.kind == "angle":
+            return lab.shear_angle(drape) - self.data
+        return losses.point_to_surface(self.data, drape.positions, drape.faces)
 
 
 def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape) -> float:
@@ -172,9 +210,15 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     if not (isinstance(scene, str) and scene in SCENES) and not callable(scene):
         raise ValueError(f"scene must be one of {', '.join(SCENES)} or a callable fabric -> Drape, got {scene!r}")
     kwargs = dict(kwargs)
+    if scene in PULL_SCENES and isinstance(target, (ForceExtension, ShearAngles)):
+        return _reading_term(scene, target, kwargs, start)
     noise = float(kwargs.pop("noise", noise))
     if not (np.isfinite(noise) and noise > 0):
         raise ValueError(f"noise must be a positive distance in metres, got {noise}")
+    if scene in PULL_SCENES:
+        extension = kwargs.get("extension")
+        if extension is None or np.ndim(extension) != 0:
+            raise ValueError(f"a scan of a {scene} specimen needs the one extension (m) at which it was taken")
     target = load_target(target, pixel_size=kwargs.pop("pixel_size", None), center=kwargs.pop("center", None))
     items = tuple(sorted(kwargs.items()))
     drape = _check_cantilever(start, kwargs) if scene == "cantilever" else run_scene(scene, start, items)
@@ -183,7 +227,7 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
                 what=f"the {scene} scene" if isinstance(scene, str) else "the scene")
     nodes = -1
     if isinstance(target, ShadowContour):
-        if scene == "cantilever":
+        if scene != "cusick":
             raise ValueError("a shadow contour is a Cusick measurement: fit it with the cusick scene")
         radii = target.resample(N_ANGLES)
         nodes = lab.count_nodes(radii, smooth=NODE_SMOOTHING)
@@ -194,6 +238,43 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     data = np.asarray(shadow_quantiles(jnp.asarray(radii)))
     noise = float(np.hypot(noise, fold_spread(scene, start, kwargs, drape)))
     return Term(scene, items, "contour", jnp.asarray(data), jnp.asarray(noise), continue_from, jnp.asarray(nodes))
+
+
+def _reading_term(scene: str, target, kwargs: dict, start: Fabric) -> Term:
+    """A Term for a pull test's force–extension record or shear angles. The noise is the
+    term's `noise` (N or degrees, one value or one per reading), else `relative_noise`
+    × each force reading (default `FORCE_NOISE`), or `ANGLE_NOISE` degrees."""
+    if "extension" in kwargs:
+        raise ValueError("the readings give their own extensions: do not pass extension= as well")
+    is_force = isinstance(target, ForceExtension)
+    if not is_force and scene != "bias":
+        raise ValueError("shear angles are a bias-extension measurement: fit them with the bias scene")
+    data = np.asarray(target.force if is_force else target.angle)
+    relative = kwargs.pop("relative_noise", None)
+    noise = kwargs.pop("noise", None)
+    if noise is not None and relative is not None:
+        raise ValueError("give noise (absolute) or relative_noise, not both")
+    if noise is None:
+        if is_force:
+            relative = FORCE_NOISE if relative is None else float(relative)
+            if not (np.isfinite(relative) and relative > 0):
+                raise ValueError(f"relative_noise must be a positive fraction, got {relative}")
+            # a reading of zero still has the machine's resolution: a floor of 0.1 % of the largest
+            noise = relative * np.maximum(np.abs(data), 1e-3 * np.abs(data).max())
+        else:
+            noise = ANGLE_NOISE
+    noise = np.broadcast_to(np.asarray(noise, dtype=float), data.shape).copy()
+    unit = "N" if is_force else "degrees"
+    if not (np.all(np.isfinite(noise)) and np.all(noise > 0)):
+        raise ValueError(f"noise must be positive and finite, in {unit}")
+    length = _scene_scale(scene, kwargs, None)
+    if target.extension.max() >= length:
+        raise ValueError(f"an extension of {target.extension.max():g} m is not smaller than the "
+                         f"{length:g} m specimen: extensions are in metres")
+    kwargs["extension"] = tuple(float(e) for e in target.extension)
+    items = tuple(sorted(kwargs.items()))
+    run_scene(scene, start, items)  # checks the scene's arguments (a few Newton steps)
+    return Term(scene, items, "force" if is_force else "angle", jnp.asarray(data), jnp.asarray(noise))
 
 
 MIN_COVERAGE = 0.25
@@ -256,5 +337,5 @@ def refold(term: Term, fabric: Fabric) -> Term:
     return term if best is None else eqx.tree_at(lambda t: t.start, term, best.positions)
 
 
-__all__ = ["FOLD_SEARCH", "MIN_COVERAGE", "N_ANGLES", "NODE_SMOOTHING", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "reseeded", "run_scene",
+__all__ = ["ANGLE_NOISE", "FORCE_NOISE", "PULL_SCENES", "UNITS", "FOLD_SEARCH", "MIN_COVERAGE", "N_ANGLES", "NODE_SMOOTHING", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "reseeded", "run_scene",
            "scan_shadow", "shadow_quantiles"]

@@ -42,8 +42,9 @@ def test_cantilever_bend_recovered_within_uncertainty(cotton, strips):
     fitted, sd = result.values["bend"][0], result.stderr["bend"][0]
     assert abs(fitted - 1.6e-5) < 3 * sd and sd < 0.02 * fitted
     np.testing.assert_allclose(result.fabric.bend[1] / result.fabric.bend[0], 1e-5 / 1.6e-5)  # ratio kept
-    assert result.rms_m[0] == pytest.approx(5e-4, rel=0.2)  # down to the noise (its normal component)
-    assert result.n_evals == len(result.history) + 2 and result.seconds > 0
+    assert result.rms[0] == pytest.approx(5e-4, rel=0.2)  # down to the noise (its normal component)
+    # the optimiser's evaluations, 2 for the uncertainty and 2 for the variable scaling
+    assert result.n_evals == len(result.history) + 2 + 2 and result.seconds > 0
 
 
 def test_a_second_fit_compiles_nothing(cotton, strips):
