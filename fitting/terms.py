@@ -210,7 +210,10 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     if not (isinstance(scene, str) and scene in SCENES) and not callable(scene):
         raise ValueError(f"scene must be one of {', '.join(SCENES)} or a callable fabric -> Drape, got {scene!r}")
     kwargs = dict(kwargs)
-    if scene in PULL_SCENES and isinstance(target, (ForceExtension, ShearAngles)):
+    if isinstance(target, (ForceExtension, ShearAngles)):
+        if scene not in PULL_SCENES:
+            raise ValueError(f"a {type(target).__name__} record is a tensile or bias-extension measurement: "
+                             "fit it with the tensile or bias scene")
         return _reading_term(scene, target, kwargs, start)
     noise = float(kwargs.pop("noise", noise))
     if not (np.isfinite(noise) and noise > 0):
@@ -227,7 +230,7 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
                 what=f"the {scene} scene" if isinstance(scene, str) else "the scene")
     nodes = -1
     if isinstance(target, ShadowContour):
-        if scene != "cusick":
+        if scene == "cantilever" or scene in PULL_SCENES:
             raise ValueError("a shadow contour is a Cusick measurement: fit it with the cusick scene")
         radii = target.resample(N_ANGLES)
         nodes = lab.count_nodes(radii, smooth=NODE_SMOOTHING)

@@ -83,6 +83,7 @@ def test_readings_are_sorted_and_read_from_files(tmp_path):
     ("tensile", ForceExtension([0.002], [1.0]), {"relative_noise": -1}, "positive fraction"),
     ("tensile", np.zeros((10, 3)) + np.arange(10)[:, None] * 0.01, {}, "needs the one extension"),
     ("bias", ForceExtension([0.002], [1.0]), {"length": 0.15, "width": 0.10}, "at least twice as long"),
+    ("cantilever", ForceExtension([0.002], [1.0]), {}, "tensile or bias-extension measurement"),
 ])
 def test_bad_pull_terms_are_refused(cotton, scene, target, kwargs, match):
     with pytest.raises(ValueError, match=match):
