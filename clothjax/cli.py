@@ -160,6 +160,11 @@ def _check_output(path: Path):
         raise UsageError(f"output folder {path.parent} does not exist")
 
 
+def _extension(args, scene: str) -> float:
+    """The pull test's clamp displacement, m: --extension, or the scene's default."""
+    return EXTENSIONS[scene] if args.extension is None else args.extension
+
+
 def _drape(scene: str, fabric, args, label: str):
     from . import lab
 
@@ -170,8 +175,7 @@ def _drape(scene: str, fabric, args, label: str):
                                mesh="delaunay" if irregular else "grid", progress=progress)
     elif scene in EXTENSIONS:
         test = lab.tensile if scene == "tensile" else lab.bias_extension
-        extension = EXTENSIONS[scene] if args.extension is None else args.extension
-        drape = test(fabric, **scene_arguments(args, scene), extension=extension, resolution=args.resolution,
+        drape = test(fabric, **scene_arguments(args, scene), extension=_extension(args, scene), resolution=args.resolution,
                      mesh="delaunay" if irregular else "grid", progress=progress)
     else:
         drape = lab.cusick(fabric, args.specimen_diameter, args.support_diameter, args.resolution, args.seed,
@@ -204,11 +208,11 @@ def _cmd_drape(args):
                              mesh="delaunay" if irregular else "grid")
     elif args.scene in EXTENSIONS:
         geometry = scene_arguments(args, args.scene)
-        if args.scene == "bias" and geometry["length"] < 2 * geometry["width"]:
-            raise UsageError("a bias-extension specimen must be at least twice as long as it is wide")
+        if args.scene == "bias":
+            lab.check_bias_specimen(geometry["length"], geometry["width"])
         lab.pull_scene(**{"direction": "bias", **geometry}, resolution=args.resolution,
                        mesh="delaunay" if irregular else "grid")
-        extension = EXTENSIONS[args.scene] if args.extension is None else args.extension
+        extension = _extension(args, args.scene)
         if not 0 < extension < geometry["length"]:
             raise UsageError(f"--extension must be positive and smaller than the specimen's length "
                              f"{geometry['length']} m, got {extension}")

@@ -110,11 +110,15 @@ class StretchShear(AbstractElements):
         s_warp, s_weft = fabric.stretch[0], fabric.stretch[1]
         return 0.5 * self.area * (s_warp * (lw - 1) ** 2 + s_weft * (lf - 1) ** 2 + fabric.shear * shear**2)
 
-    def thread_strains(self, x: Float[Array, "N 3"]) -> Float[Array, "E 2"]:
+    def thread_tangents(self, x: Float[Array, "... N 3"]) -> Float[Array, "... E 3 2"]:
+        """Warp and weft thread tangents of each triangle, [∂x/∂w, ∂x/∂f] as columns
+        (any leading batch axes of x are kept)."""
+        xe = x[..., self.index, :]
+        return jnp.stack([xe[..., 1, :] - xe[..., 0, :], xe[..., 2, :] - xe[..., 0, :]], axis=-1) @ self.rest_inverse
+
+    def thread_strains(self, x: Float[Array, "... N 3"]) -> Float[Array, "... E 2"]:
         """Warp and weft thread strains of each triangle (|∂x/∂w| − 1, |∂x/∂f| − 1)."""
-        xe = x[self.index]
-        tangents = jnp.stack([xe[:, 1] - xe[:, 0], xe[:, 2] - xe[:, 0]], axis=-1) @ self.rest_inverse
-        return jnp.linalg.norm(tangents, axis=1) - 1.0
+        return jnp.linalg.norm(self.thread_tangents(x), axis=-2) - 1.0
 
     def tangent_stiffness(self, x, fabric):
         # Warp/weft springs: clamped spring Hessians; shear spring: Gauss–Newton term.

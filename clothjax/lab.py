@@ -30,6 +30,7 @@ from jaxtyping import Array, Float
 from . import mesh as meshing
 from .contact import SupportDisc
 from .drape import Drape
+from .elements import StretchShear
 from .fabric import GRAVITY, Fabric
 from .scene import Scene
 from .solve import settle
@@ -383,12 +384,19 @@ def bias_extension(fabric: Fabric, length: float = 0.30, width: float = 0.10, ex
     Arguments as for `tensile` (the grain is fixed: warp at −45°, weft at +45°). Returns a
     `Drape` (kind "bias") with `extension` and `force`, or a batch for a sequence.
     """
+    length, width = check_bias_specimen(length, width)
+    return _pull("bias", fabric, length, width, "bias", extension, resolution, mesh, mesh_seed, start,
+                 gravity, rtol, max_steps, throw, progress)
+
+
+def check_bias_specimen(length: float, width: float) -> tuple[float, float]:
+    """The bias-extension specimen's (length, width), m, checked: positive, and at least
+    twice as long as wide (the test's three zones need it); else ValueError."""
     length, width = _length(length, "length"), _length(width, "width")
     if length < 2 * width:
         raise ValueError(f"a bias-extension specimen must be at least twice as long as it is wide (its three "
                          f"zones need it): length {length} m, width {width} m")
-    return _pull("bias", fabric, length, width, "bias", extension, resolution, mesh, mesh_seed, start,
-                 gravity, rtol, max_steps, throw, progress)
+    return length, width
 
 
 def pin_jointed_shear_angle(length: float, width: float, extension) -> Float[Array, "..."]:
@@ -399,19 +407,24 @@ def pin_jointed_shear_angle(length: float, width: float, extension) -> Float[Arr
     return jnp.degrees(jnp.pi / 2 - 2 * jnp.arccos(jnp.clip((D + jnp.asarray(extension)) / (math.sqrt(2) * D), -1, 1)))
 
 
+def _threads(drape: Drape) -> tuple[meshing.Cloth, StretchShear]:
+    """The drape's flat pattern (the first of a batch: they share one mesh) with its grain
+    (`geometry["grain_angle"]`, default 0), and the thread frames of all its triangles."""
+    faces = np.asarray(drape.faces).reshape(-1, *np.shape(drape.faces)[-2:])[0]
+    uv = np.asarray(drape.uv).reshape(-1, *np.shape(drape.uv)[-2:])[0]
+    cloth = meshing.Cloth(uv, faces, drape.geometry_dict().get("grain_angle", 0.0))
+    return cloth, StretchShear.build(cloth, np.zeros(cloth.n_particles, bool))
+
+
 def thread_shear_angles(drape: Drape) -> Float[Array, "... F"]:
     """Shear angle of every triangle, degrees: how far the angle from the warp to the weft
     thread has closed from 90° (γ = arcsin(cos θ), θ that angle in the deformed cloth).
     The grain is the scene's (`geometry["grain_angle"]`, default 0)."""
-    grain = drape.geometry_dict().get("grain_angle", 0.0)
-    c, s = math.cos(grain), math.sin(grain)
-    faces = drape.faces.reshape(-1, drape.faces.shape[-2], 3)[0]  # the same mesh in every drape of a batch
-    uv = drape.uv.reshape(-1, *drape.uv.shape[-2:])[0][faces]  # (F, 3, 2)
-    p = jnp.stack([c * uv[..., 0] + s * uv[..., 1], -s * uv[..., 0] + c * uv[..., 1]], -1)
-    rest_inverse = jnp.linalg.inv(jnp.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], -1))  # (F, 2, 2)
-    x = drape.positions[..., faces, :]  # (..., F, 3, 3)
-    edges = jnp.stack([x[..., 1, :] - x[..., 0, :], x[..., 2, :] - x[..., 0, :]], -1)  # (..., F, 3, 2)
-    t = edges @ rest_inverse  # columns: warp and weft thread tangents
+    return _shear_angles(_threads(drape)[1], drape.positions)
+
+
+def _shear_angles(threads: StretchShear, positions: Float[Array, "... N 3"]) -> Float[Array, "... F"]:
+    t = threads.thread_tangents(positions)
     cos = jnp.sum(t[..., 0] * t[..., 1], -1) / (jnp.linalg.norm(t[..., 0], axis=-1) * jnp.linalg.norm(t[..., 1], axis=-1))
     return jnp.degrees(jnp.arcsin(jnp.clip(cos, -1.0, 1.0)))
 
@@ -420,16 +433,17 @@ def central_zone(drape: Drape) -> np.ndarray:
     """(F,) mask of the triangles in a pulled specimen's central zone: those whose two
     threads through the centroid run from free edge to free edge, reaching neither clamp
     (on the bias; the whole strip along a thread)."""
-    g = drape.geometry_dict()
-    faces = np.asarray(drape.faces).reshape(-1, np.shape(drape.faces)[-2], 3)[0]
-    uv = np.asarray(drape.uv).reshape(-1, *np.shape(drape.uv)[-2:])[0]
-    centre = uv[faces].mean(1)
-    tilt = abs(math.tan(g.get("grain_angle", 0.0)))
+    return _central_zone(_threads(drape)[0], drape.geometry_dict())
+
+
+def _central_zone(cloth: meshing.Cloth, geometry: dict) -> np.ndarray:
+    centre = cloth.uv[cloth.faces].mean(1)
+    tilt = abs(math.tan(geometry.get("grain_angle", 0.0)))
     if tilt < 1e-9 or tilt > 1e9:
-        return np.ones(len(faces), bool)
+        return np.ones(len(cloth.faces), bool)
     # a thread at angle α to the length crosses the width over width / tan α along it
-    reach = np.maximum(centre[:, 1], g["width"] - centre[:, 1]) / tilt
-    return (centre[:, 0] - reach >= 0) & (centre[:, 0] + reach <= g["length"])
+    reach = np.maximum(centre[:, 1], geometry["width"] - centre[:, 1]) / tilt
+    return (centre[:, 0] - reach >= 0) & (centre[:, 0] + reach <= geometry["length"])
 
 
 def shear_angle(drape: Drape, where: str = "centre") -> Float[Array, "..."]:
@@ -438,16 +452,13 @@ def shear_angle(drape: Drape, where: str = "centre") -> Float[Array, "..."]:
     where: "centre" (the area-weighted mean over the central zone, `central_zone`: what the
     bias-extension test reports), "all" (the mean over the whole specimen) or "triangles"
     (per triangle, (..., F))."""
-    gamma = thread_shear_angles(drape)
+    if where not in ("centre", "all", "triangles"):
+        raise ValueError(f"where must be 'centre', 'all' or 'triangles', got {where!r}")
+    cloth, threads = _threads(drape)
+    gamma = _shear_angles(threads, drape.positions)
     if where == "triangles":
         return gamma
-    if where not in ("centre", "all"):
-        raise ValueError(f"where must be 'centre', 'all' or 'triangles', got {where!r}")
-    faces = np.asarray(drape.faces).reshape(-1, np.shape(drape.faces)[-2], 3)[0]
-    uv = np.asarray(drape.uv).reshape(-1, *np.shape(drape.uv)[-2:])[0]
-    e1, e2 = uv[faces[:, 1]] - uv[faces[:, 0]], uv[faces[:, 2]] - uv[faces[:, 0]]
-    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    weight = area * (central_zone(drape) if where == "centre" else 1.0)
+    weight = cloth.face_areas() * (_central_zone(cloth, drape.geometry_dict()) if where == "centre" else 1.0)
     if not weight.sum() > 0:
         raise ValueError("the specimen has no central zone (is it at least twice as long as wide?)")
     return jnp.sum(gamma * weight, -1) / weight.sum()

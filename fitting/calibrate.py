@@ -220,21 +220,21 @@ SCALE_STEP = 0.01
 """Step in log-parameters of the finite differences that estimate the variable scaling."""
 
 
-def variable_scale(problem: Problem, x, r=None, stderr=None) -> np.ndarray:
+def variable_scale(problem: Problem, x, stderr=None) -> np.ndarray:
     """Scaling s (p,) of the optimiser's variables, x = s·y near the start, such that the
     loss ½ mean r² has a curvature of about one in every y.
 
     From `stderr` (the log-factors' standard errors, e.g. an earlier fit's relative
     standard errors; the loss's curvature in x_i is about 1 / (M σ_i²)) if given, else from
     the Gauss–Newton diagonal Σ_r (∂r/∂x_i)² / M by one-sided differences at x (one
-    evaluation per parameter; `r`: the residuals at x if already known). At most 1: a
+    evaluation per parameter, and one at x). At most 1: a
     parameter the data hardly constrain keeps the unscaled variable."""
     M = problem.n_residuals
     if stderr is not None:
         sd = np.asarray(stderr, dtype=float)
         return np.where(np.isfinite(sd) & (sd > 0), np.minimum(sd * np.sqrt(M), 1.0), 1.0)
     x = np.asarray(x, dtype=float)
-    r = problem.evaluate(x)[0] if r is None else np.asarray(r)
+    r = problem.evaluate(x)[0]
     s = np.ones(problem.size)
     for i in range(problem.size):
         ri = problem.evaluate(x + SCALE_STEP * np.eye(problem.size)[i])[0]

@@ -131,6 +131,7 @@ def _finish_fit(result, out: Path, report: Path, checkpoint: Path) -> int:
 def _cmd_fit(args) -> int:
     from . import check_units, load_target, parameters
     from .targets import read_readings
+    from .terms import _scene_scale
 
     out = Path(args.out)
     _fit_outputs(out)
@@ -159,8 +160,7 @@ def _cmd_fit(args) -> int:
         if pull:
             kwargs["extension"] = args.extension
         target = load_target(args.target, pixel_size=args.pixel_size)
-        scale = geometry["specimen_diameter"] / 2 if args.scene == "cusick" else geometry["length"]
-        check_units(target, scale, what=f"the {args.scene} scene")
+        check_units(target, _scene_scale(args.scene, geometry, None), what=f"the {args.scene} scene")
         measurements.append((args.scene, target, kwargs))
     if args.force_extension:
         measurements.append((args.scene, read_readings(args.force_extension, "force"),
