@@ -22,7 +22,7 @@ import numpy as np
 import clothjax as cj
 import fitting
 from clothjax import lab
-from fitting.examples import strip_scan
+from fitting.examples import reference_strip, strip_scan
 
 
 def emit(record):
@@ -52,7 +52,7 @@ def main():
     p.add_argument("--no-joint", action="store_true")
     args = p.parse_args()
     cotton = cj.named_fabrics()["cotton"]
-    strips = {d: lab.cantilever(cotton, direction=d) for d in ("warp", "weft")}
+    strips = {d: reference_strip(cotton, direction=d) for d in ("warp", "weft")}
 
     def scan(direction, seed):
         return strip_scan(strips[direction], np.random.default_rng(seed), outliers=0)

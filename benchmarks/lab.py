@@ -151,10 +151,10 @@ def batch(scene: str, size: int, repeat: int):
 def fit_cantilever():
     """A full fit as a user runs it: a warp strip scan, free bend, from a 2.5× wrong start."""
     import fitting
-    from fitting.examples import strip_scan
+    from fitting.examples import reference_strip, strip_scan
 
     cotton = cj.named_fabrics()["cotton"]
-    scan = strip_scan(lab.cantilever(cotton, direction="warp"), np.random.default_rng(0), outliers=0)
+    scan = strip_scan(reference_strip(cotton, direction="warp"), np.random.default_rng(0), outliers=0)
     t0 = time.perf_counter()
     result = fitting.fit("cantilever", scan, fabric=cotton.replace(bend=cotton.bend * 2.5), free=("bend",))
     emit({"scene": "fit-cantilever", "free": ["bend"], "seconds_incl_compile": time.perf_counter() - t0,

@@ -16,6 +16,7 @@ jax.config.update("jax_cpu_enable_async_dispatch", False)
 __version__ = "0.1.0"
 
 from . import garment, lab, mesh  # noqa: E402
+from .compiled import LRUJit, lru_jit  # noqa: E402
 from .constraints import limit_elongation  # noqa: E402
 from .contact import Capsule, Collider, Contact, GridSDF, Plane, Sphere, SupportDisc  # noqa: E402
 from .drape import Drape, load  # noqa: E402
@@ -28,6 +29,7 @@ from .scene import Scene  # noqa: E402
 from .solve import Equilibrium, settle  # noqa: E402
 
 __all__ = [
+    "LRUJit", "lru_jit",
     "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "Capsule", "Cloth", "Collider", "Contact", "Drape",
     "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "Sphere", "Springs", "StretchShear", "StructuredBending",
     "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "garment", "lab", "limit_elongation", "load", "mesh",

@@ -28,6 +28,7 @@ from jax import lax
 from jaxtyping import Array, Float
 
 from . import mesh as meshing
+from .compiled import lru_jit
 from .contact import SupportDisc
 from .drape import Drape
 from .elements import StretchShear
@@ -36,7 +37,26 @@ from .scene import Scene
 from .solve import settle
 
 CANTILEVER_SPACING = 0.005
-"""Default particle spacing of the cantilever strip, m."""
+"""Coarsest default particle spacing along the cantilever strip, m."""
+
+CANTILEVER_ELEMENTS = 32
+"""Fewest elements along the cantilever's overhang by default. The strip's error is second
+order in the element length along it and set by their number (the heavy elastica scales
+with the length): 32 elements put the chord angle of Peirce's test (overhang 2.2 bending
+lengths) within 0.06° of the exact elastica, 0.24 % in B, at any overhang; 8 miss by
+0.8° (3.3 %). Strips of any length up to 32 × `CANTILEVER_SPACING` share one mesh
+topology, and so one compiled solver and fit."""
+
+CANTILEVER_PER_BENDING_LENGTH = 16
+"""Elements per bending length c = (B / ρ g)^⅓ along a strip, where the fabric is known
+(`cantilever_elements(bending_length=...)`; the fits use the start fabric's). A strip
+much longer than c bends in a boundary layer of about c at the clamp, which 32 elements
+over the whole strip do not resolve: on a 15 cm cotton strip (7.5 c) they put the B fitted
+to the exact elastica 7 % off, 64 elements 2 %, 128 elements 0.5 %."""
+
+CANTILEVER_ACROSS = 5
+"""Elements across the cantilever strip by default (grid mesh). A hanging strip bends along
+its length only: its chord angle is the same to 10⁻³° with 2 or 36 elements across."""
 
 CUSICK_SPACING = 0.006
 """Default particle spacing of the Cusick specimen, m (2,142 particles for 30 cm)."""
@@ -85,38 +105,78 @@ def _start(scene: Scene, start) -> Array:
 
 
 # ------------------------------------------------------------------------------ cantilever
+def cantilever_elements(length: float, width: float, resolution: float | None = None,
+                        elements: tuple[int, int] | None = None,
+                        bending_length: float | None = None) -> tuple[int, int]:
+    """Element counts (along the overhang, across the strip) of a cantilever mesh.
+
+    Default: `CANTILEVER_ELEMENTS` along (more if the strip is longer than 32 ×
+    `CANTILEVER_SPACING`: never coarser than that spacing) and `CANTILEVER_ACROSS` across,
+    so that the discretisation error is the same for every overhang of Peirce's test
+    (about 2 bending lengths) and strips of any length share one mesh topology. Given the
+    fabric's `bending_length` along the strip (m), also at least
+    `CANTILEVER_PER_BENDING_LENGTH` elements per bending length, rounded up to a multiple
+    of 16 (so that similar strips still share a topology). `resolution` (m) instead spaces
+    the particles evenly both ways; `elements` gives both counts."""
+    length, width = _length(length, "length"), _length(width, "width")
+    if elements is not None:
+        if resolution is not None:
+            raise ValueError("give resolution or elements, not both")
+        try:
+            n_u, n_v = (int(n) for n in elements)
+        except (TypeError, ValueError):
+            raise ValueError(f"elements must be two counts (along, across), got {elements!r}") from None
+        if n_u < 2 or n_v < 1:
+            raise ValueError(f"elements must be at least 2 along the strip and 1 across, got {(n_u, n_v)}")
+        return n_u, n_v
+    if resolution is None:
+        n_u = max(CANTILEVER_ELEMENTS, math.ceil(length / CANTILEVER_SPACING - 1e-9))
+        if bending_length is not None:
+            per_c = CANTILEVER_PER_BENDING_LENGTH * length / _length(bending_length, "bending_length")
+            n_u = max(n_u, 16 * math.ceil(per_c / 16 - 1e-9))
+        return n_u, CANTILEVER_ACROSS
+    h = _length(resolution, "resolution")
+    if h > length / 2:
+        raise ValueError(f"resolution {h} m is too coarse for a {length} m strip (need at least 2 elements)")
+    return max(2, round(length / h)), max(1, round(width / h))
+
+
 @functools.lru_cache(maxsize=64)
 def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str = "warp",
                      resolution: float | None = None, mesh: str = "grid",
-                     mesh_seed: int = 0) -> tuple[meshing.Cloth, Scene]:
+                     mesh_seed: int = 0, elements: tuple[int, int] | None = None) -> tuple[meshing.Cloth, Scene]:
     """The cloth and scene of the cantilever test (built once per geometry, then cached).
 
-    `mesh`: "grid" (a structured grid) or "delaunay" (a constrained Delaunay triangulation
-    of lattice points jittered by ±`MESH_JITTER` spacings, seeded by `mesh_seed`, with the
-    outline and the clamp line u = 0 as edges)."""
+    `resolution`, `elements`: the mesh's fineness (`cantilever_elements`; default from the
+    strip: `CANTILEVER_ELEMENTS` along its overhang). `mesh`: "grid" (a structured grid)
+    or "delaunay" (a constrained Delaunay triangulation of lattice points jittered by
+    ±`MESH_JITTER` spacings, seeded by `mesh_seed`, with the outline and the clamp line
+    u = 0 as edges; its points are as far apart as the elements along the strip)."""
     _mesh_kind(mesh, ("grid", "delaunay"))
     length, width = _length(length, "length"), _length(width, "width")
     if direction not in GRAINS:
         raise ValueError(f"direction must be one of {', '.join(GRAINS)}, got {direction!r}")
-    h = _length(CANTILEVER_SPACING if resolution is None else resolution, "resolution")
-    if h > length / 2:
-        raise ValueError(f"resolution {h} m is too coarse for a {length} m strip (need at least 2 elements)")
-    n_u = max(2, round(length / h))
+    n_u, n_v = cantilever_elements(length, width, resolution, elements)
     h_u = length / n_u
     if mesh == "grid":
         u = np.arange(-1, n_u + 1) * h_u  # one clamped cell column: u ∈ [−h_u, 0]
-        v = np.linspace(0.0, width, max(1, round(width / h)) + 1)
+        v = np.linspace(0.0, width, n_v + 1)
         cloth = meshing.grid(u, v, GRAINS[direction])
     else:
+        h = h_u if resolution is None else float(resolution)
         box = np.array([[-h_u, 0.0], [length, 0.0], [length, width], [-h_u, width]])
         points = meshing.jittered_points(box[0], box[2], h, MESH_JITTER, int(mesh_seed))
         cloth = meshing.triangulate(box, h, segments=[[[0.0, 0.0], [0.0, width]]], points=points,
                                     grain=GRAINS[direction])
     held = cloth.uv[:, 0] <= 1e-9 * h_u
+    # a grid is ordered by its cell indices, so that strips of every length and width with
+    # the same element counts get the same banded layout (and share compiled programs)
+    index = cloth.uv / np.array([h_u, width / n_v]) if mesh == "grid" else None
     # concrete even when first called under jit: the cache must never hold tracers
     with jax.ensure_compile_time_eval():
         # the grid strip keeps the compact stencils, exact to second order on it
-        return cloth, Scene.build(cloth, held=held, bending="structured" if mesh == "grid" else "consistent")
+        return cloth, Scene.build(cloth, held=held, ordering_uv=index,
+                                  bending="structured" if mesh == "grid" else "consistent")
 
 
 @functools.partial(jax.jit, static_argnames=("n", "continuation", "newton"))
@@ -175,9 +235,9 @@ def cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: float, grain_
 
 
 def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direction: str = "warp",
-               resolution: float | None = None, *, mesh: str = "grid", mesh_seed: int = 0,
-               start: Array | None = None, rtol: float = 1e-9, max_steps: int = 400, throw: bool = True,
-               progress=None) -> Drape:
+               resolution: float | None = None, *, elements: tuple[int, int] | None = None, mesh: str = "grid",
+               mesh_seed: int = 0, setup: tuple[meshing.Cloth, Scene] | None = None, start: Array | None = None,
+               rtol: float = 1e-9, max_steps: int = 400, throw: bool = True, progress=None) -> Drape:
     """A fabric strip clamped at one end and hanging under its own weight.
 
     Args:
@@ -185,17 +245,31 @@ def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direc
         length: overhang beyond the clamp edge, m.
         width: strip width, m.
         direction: grain along the strip: "warp", "weft" or "bias" (45°).
-        resolution: particle spacing, m (default 5 mm).
+        resolution: particle spacing, m; or `elements`: (along, across) element counts.
+            Default: from the strip (`cantilever_elements`: 32 elements along the overhang).
         mesh: "grid" (structured) or "delaunay" (irregular: jittered points seeded by
             `mesh_seed`); see `cantilever_scene`.
+        setup: the strip's (cloth, scene) from `cantilever_scene`, given as data instead of
+            the geometry arguments above (which are then not used): a compiled function
+            that takes it as an argument serves strips of every length, width and grain
+            with one mesh topology (the fits do). `start` is then required, and the
+            drape's `geometry` is empty: its mesh and grain are data (`bending_length`
+            reads the overhang from the mesh).
         start: optional (N, 3) start shape on this mesh (default: the heavy elastica of
             the fabric's bending rigidity along the strip, `cantilever_start`).
         rtol, max_steps, throw, progress: passed to `settle`.
     """
-    cloth, scene = cantilever_scene(length, width, direction, resolution, mesh, int(mesh_seed))
+    if setup is None:
+        setup = cantilever_scene(length, width, direction, resolution, mesh, int(mesh_seed),
+                                 None if elements is None else tuple(np.atleast_1d(elements).tolist()))
+        geometry = {"length": float(length), "width": float(width), "grain_angle": GRAINS[direction]}
+    elif start is None:
+        raise ValueError("a cantilever from a given setup needs a start shape")
+    else:
+        geometry = {}
+    cloth, scene = setup
     x0 = cantilever_start(cloth, fabric, float(length), GRAINS[direction]) if start is None else _start(scene, start)
     eq = settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, throw=throw, progress=progress)
-    geometry = {"length": float(length), "width": float(width), "grain_angle": GRAINS[direction]}
     return _drape(scene, cloth, fabric, eq, "cantilever", geometry)
 
 
@@ -221,8 +295,35 @@ def bending_length(drape: Drape) -> Float[Array, ""]:
     """Bending length c from the chord angle θ by Peirce's formula (ASTM D1388):
     c = L (cos(θ/2) / (8 tan θ))^(1/3), m. At θ = 41.5° this is c ≈ L/2."""
     theta = jnp.radians(chord_angle(drape))
-    length = drape.geometry_dict()["length"]
+    length = jnp.max(drape.uv[..., 0], axis=-1)  # the overhang: the mesh runs from the clamp edge u = 0
     return length * (jnp.cos(theta / 2) / (8 * jnp.tan(theta))) ** (1.0 / 3.0)
+
+
+PEIRCE_ANGLE = 41.5
+"""The cantilever test's line, degrees below the horizontal (ASTM D1388 / ISO 9073-7): a strip
+slid out until its chord reaches it overhangs by two bending lengths (the heavy elastica
+at Γ = ρ g L³ / B = 8 has a chord angle of 41.49°)."""
+
+
+@functools.lru_cache(maxsize=1)
+def _peirce_slope() -> float:
+    """dθ/d ln Γ of the heavy elastica's chord angle at Γ = 8, degrees (≈ 24.2)."""
+    with jax.ensure_compile_time_eval():  # a number even when first asked for under jit
+        chord = lambda g: float(jnp.degrees(jnp.arctan2(*heavy_elastica(g, n=400)[-1, ::-1])))
+        return (chord(8.0 * 1.01) - chord(8.0 / 1.01)) / (2 * math.log(1.01))
+
+
+def standard_bending_length(drape: Drape) -> Float[Array, ""]:
+    """The bending length the cantilever test reads on this drape's fabric, m: half the
+    overhang at which the strip's chord reaches `PEIRCE_ANGLE`.
+
+    From the drape's overhang L and chord angle θ by one step in Γ ∝ L³ along the heavy
+    elastica, c = (L / 2) exp((41.5° − θ) / (3 dθ/d ln Γ)): exact at θ = 41.5°, within
+    0.1 % for θ within ±3°. (Peirce's formula, `bending_length`, reads c = 0.509 L at
+    41.5°: it is an approximation of the elastica, not the test's definition.)"""
+    theta = chord_angle(drape)
+    length = jnp.max(drape.uv[..., 0], axis=-1)
+    return 0.5 * length * jnp.exp((PEIRCE_ANGLE - theta) / (3.0 * _peirce_slope()))
 
 
 # ------------------------------------------------------------------------------ tensile and bias extension
@@ -292,7 +393,7 @@ def _moving_clamp(cloth: meshing.Cloth, length: float) -> np.ndarray:
     return cloth.uv[:, 0] >= length * (1 - 1e-9)
 
 
-@eqx.filter_jit
+@lru_jit
 def clamp_force(scene: Scene, fabric: Fabric, positions: Float[Array, "N 3"], clamp,
                 direction=(1.0, 0.0, 0.0)) -> Float[Array, ""]:
     """The pull of the cloth on a clamp, N: Σ ∂E/∂x_i · direction over its particles

@@ -94,6 +94,7 @@ class Scene(eqx.Module):
         membrane: bool = True,
         area: ArrayLike | None = None,
         ordering_angle: float = 0.0,
+        ordering_uv: ArrayLike | None = None,
         solver: str = "auto",
         bending: str = "consistent",
     ) -> "Scene":
@@ -116,6 +117,9 @@ class Scene(eqx.Module):
                 mesh. The unknowns are ordered for the banded solver in the pattern turned
                 back by it, so turned copies of one mesh get the same banded layout and reuse
                 each other's compiled solvers (the layout's bandwidth is static).
+            ordering_uv: (N, 2) coordinates by which to order the unknowns instead of the
+                pattern's (e.g. a grid's integer indices): scaled copies of one mesh then
+                get the same layout and share compiled solvers.
             solver: the factorisation of the Newton steps and implicit gradients:
                 "banded" (LAPACK's banded Cholesky, `clothjax.banded`), "sparse" (CHOLMOD
                 with a fill-reducing ordering, `clothjax.sparse`), or "auto": banded while
@@ -168,7 +172,8 @@ class Scene(eqx.Module):
         pairs = local[pairs]
         pairs = pairs[(pairs >= 0).all(1) & (pairs[:, 0] != pairs[:, 1])]
         cos, sin = math.cos(ordering_angle), math.sin(ordering_angle)
-        reference_uv = cloth.uv[free] @ np.array([[cos, -sin], [sin, cos]])  # turned back by the angle
+        reference_uv = cloth.uv if ordering_uv is None else np.asarray(ordering_uv, dtype=float).reshape(n_all, 2)
+        reference_uv = reference_uv[free] @ np.array([[cos, -sin], [sin, cos]])  # turned back by the angle
         order, width = band_ordering(len(free), pairs, reference_uv)
         n_dof, bandwidth = 3 * len(free), 3 * width + 2
         if solver == "banded" or (solver == "auto" and n_dof * bandwidth**2 <= BANDED_LIMIT):

@@ -35,6 +35,7 @@ import lineax as lx
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
+from .compiled import lru_jit
 from .fabric import Fabric
 from .scene import Scene
 
@@ -293,7 +294,7 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
 
 
-@eqx.filter_jit
+@lru_jit
 def settle(
     scene: Scene,
     fabric: Fabric,

@@ -44,6 +44,7 @@ import clothjax as cj
 from clothjax import lab
 from clothjax.drape import atomic_path
 from fitting import fit_joint
+from fitting.examples import reference_strip
 from provenance import source_fingerprint, write_text  # experiments/provenance.py
 
 GRAINS = ("warp", "weft")
@@ -115,7 +116,7 @@ def simulate_strips(spec: dict, noise: float, seed: int) -> dict:
     for g, grain in enumerate(GRAINS):
         bend = spec[f"bend_{grain}"]
         length = strip_length(spec["density"], bend)
-        drape = lab.cantilever(fabric, length=length, width=WIDTH, direction=grain)
+        drape = reference_strip(fabric, length=length, width=WIDTH, direction=grain)
         if not bool(drape.converged):
             raise RuntimeError(f"the true {grain} strip did not settle")
         strips[grain] = {"length": length, "gamma": gamma(spec["density"], bend, length),

@@ -9,16 +9,18 @@
 records, warp and weft strips, a Cusick drape; `examples.fit_five` fits all five stiffnesses).
 Targets are point clouds, meshes, files, Cusick shadow contours/images
 (`fitting.load_target`), and force–extension records or shear angles (`ForceExtension`,
-`ShearAngles`, `read_readings`). Gradients come from `jax.grad` through `clothjax.settle`; the
-optimiser is `jax.scipy.optimize.minimize` (BFGS) in log-parameters.
+`ShearAngles`, `read_readings`), and the numbers labs report: bending lengths, KES-F
+readings and the Cusick drape coefficient (`BendingLength`, `KES`, `DrapeCoefficient`).
+Gradients come from `jax.grad` through `clothjax.settle`; the optimiser is `jax.scipy.optimize.minimize` (BFGS) in log-parameters.
 """
 
 from .examples import example_fabric, example_measurements
 from .calibrate import FitInterrupted, FitResult, IdentifiabilityWarning, fit, fit_joint, read_checkpoint
 from .parameters import FREE, Parameters
-from .targets import ForceExtension, PointCloud, ShadowContour, ShearAngles, check_units, load_target, read_readings
+from .targets import (KES, BendingLength, DrapeCoefficient, ForceExtension, PointCloud, ShadowContour, ShearAngles,
+                      check_units, load_target, read_readings)
 
 __all__ = [
-    "FREE", "FitInterrupted", "ForceExtension", "ShearAngles", "read_readings", "FitResult", "IdentifiabilityWarning", "Parameters", "PointCloud", "ShadowContour",
+    "BendingLength", "DrapeCoefficient", "KES", "FREE", "FitInterrupted", "ForceExtension", "ShearAngles", "read_readings", "FitResult", "IdentifiabilityWarning", "Parameters", "PointCloud", "ShadowContour",
     "check_units", "example_fabric", "example_measurements", "fit", "fit_joint", "load_target", "read_checkpoint",
 ]

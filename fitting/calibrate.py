@@ -25,7 +25,6 @@ about) as not identifiable from the data.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import itertools
 import logging
 import os
@@ -42,10 +41,11 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from clothjax import Drape, Fabric
+from clothjax.compiled import lru_jit
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
 from .parameters import LIMIT, Parameters, check_free
-from .terms import Term, make_term, refold, reseeded, run_scene
+from .terms import Term, make_terms, refold, reseeded, run_scene
 
 UNIDENTIFIABLE = 0.5
 """Relative standard error above which a parameter is reported as not identifiable."""
@@ -162,7 +162,9 @@ class Problem(eqx.Module):
             if drape is not None and not bool(jnp.all(drape.converged)):
                 r_t, g_t, shape = np.full(t.size, np.nan), 0.0, drape.positions
             else:
-                r_t, g_t, shape = _evaluate_term(self.params, t, x, None if drape is None else drape.positions)
+                term, setup = t.shared()
+                r_t, g_t, shape = _evaluate_term(self.params, term, x, None if drape is None else drape.positions,
+                                                 setup)
             r.append(np.asarray(r_t))
             grads.append(np.asarray(g_t))
             shapes.append(shape)
@@ -186,14 +188,14 @@ class Problem(eqx.Module):
         return jnp.asarray(r * np.arctanh(np.clip((np.asarray(x) - c) / r, -0.999, 0.999)) / np.asarray(self.scale))
 
 
-def _term_evaluation(params: Parameters, term: Term, x, settled):
+def _term_evaluation(params: Parameters, term: Term, x, settled, setup=None):
     """One term at log-factors x (p,): its residuals (M_t,) (NaN where its drape did not
     settle), the gradient of ½ Σ r² in x (p,), and the settled shape (N, 3). `settled`:
     the drape's equilibrium (N, 3), solved and found converged by `Term.drape`, or None to
-    solve here."""
+    solve here. `term`, `setup`: from `Term.shared`."""
 
     def half_squares(x):
-        drape = term.drape(params.fabric(x), settled)
+        drape = term.drape(params.fabric(x), settled, setup)
         if settled is not None:
             # the solve judged convergence; a second test in another program could differ
             # in the last bit of a residual right at the tolerance
@@ -205,7 +207,7 @@ def _term_evaluation(params: Parameters, term: Term, x, settled):
     return r, grad, shape
 
 
-_evaluate_term = eqx.filter_jit(_term_evaluation)
+_evaluate_term = lru_jit(_term_evaluation)
 
 
 def _follow(problem: Problem, shapes) -> Problem:
@@ -255,9 +257,11 @@ def _evaluate_by_token(token, y):
     return _EVALUATORS[int(token)](y)
 
 
-@functools.partial(jax.jit, static_argnames=("maxiter", "gtol"))
-def _minimize_bfgs(y0, token, maxiter: int, gtol: float):
-    """BFGS on the loss that `_EVALUATORS[token]` computes (value and gradient) on the host."""
+@jax.jit
+def _minimize_bfgs(y0, token, maxiter, gtol):
+    """BFGS on the loss that `_EVALUATORS[token]` computes (value and gradient) on the host.
+    Every argument is data: one compiled optimiser per number of free parameters serves
+    every fit, whatever its tolerance (which depends on the number of residuals)."""
     shapes = (jax.ShapeDtypeStruct((), y0.dtype), jax.ShapeDtypeStruct(y0.shape, y0.dtype))
 
     @jax.custom_vjp
@@ -386,7 +390,11 @@ class FitResult:
         values: fitted value of each free parameter, SI (a (warp, weft) pair for a common
             `stretch` / `bend` factor).
         stderr: standard error of each free parameter, SI, same shapes as `values`
-            (Gauss–Newton at the optimum, scaled by the residual variance).
+            (Gauss–Newton at the optimum, scaled by the residual variance; it includes
+            `discretisation`).
+        discretisation: estimated error of each value due to the mesh, SI (value on this
+            mesh minus the limit of fine meshes, from one re-simulation at half the element
+            size; 0 where no term can be refined, NaN without an uncertainty).
         correlation: (P, P) correlation matrix of the free parameters, in `free` order.
         identifiable: per free parameter, whether its relative standard error is below
             `UNIDENTIFIABLE`.
@@ -408,6 +416,7 @@ class FitResult:
     free: tuple[str, ...]
     values: dict
     stderr: dict
+    discretisation: dict
     correlation: np.ndarray
     identifiable: dict
     loss: float
@@ -462,18 +471,27 @@ def _predicted_decrease(res) -> float:
     return float(0.5 * g @ np.asarray(res.hess_inv) @ g)
 
 
-def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: int = FOLD_REPEATS):
+def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: int = FOLD_REPEATS,
+                 discretisation: bool = True):
     """Covariance of x: Gauss–Newton from central differences of the residuals, each term
     weighted by its own residual variance (a measurement that fits worse than its stated
     noise counts for less), plus the scatter that other fold patterns of the Cusick terms
-    would cause (`_fold_covariance`). Returns (cov, stderr of x, drapes simulated)."""
+    would cause (`_fold_covariance`), plus the square of the estimated discretisation error
+    (`_discretisation_error`, a systematic error taken as one standard deviation). Returns
+    (cov, stderr of x, discretisation error of x, drapes simulated)."""
     P = problem.size
     steps = np.eye(P) * FD_STEP
     xs = np.concatenate([x + steps, x - steps])
     # one drape at a time, by the fit's own compiled functions (a vmapped batch would be
     # a new compile, and no faster: the banded factorisations run one after the other)
-    rs = np.stack([problem.evaluate(xi)[0] for xi in xs])
+    evaluations = [problem.evaluate(xi) for xi in xs]
+    rs = np.stack([e[0] for e in evaluations])
     J = (rs[:P] - rs[P:]).T / (2 * FD_STEP)  # (M, P)
+    # the Hessian of ½ Σ r² from differences of its exact gradient: smooth even where the
+    # unsigned point-to-surface distances are near zero, unlike the Gauss–Newton JᵀJ
+    gs = np.stack([e[2] for e in evaluations]) * r.size
+    hessian = (gs[:P] - gs[P:]).T / (2 * FD_STEP)
+    hessian = 0.5 * (hessian + hessian.T)
     # residuals are in units of the stated noise: a term is trusted to its stated noise at
     # best (which, for a Cusick shadow, includes the spread between repeats of the test),
     # less if it fits worse
@@ -495,11 +513,62 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: i
     scale = np.where(dead, 0.0, 1.0 / np.where(dead, 1.0, norms))
     cov = cov_s * np.outer(scale, scale)  # (JᵀJ)⁻¹ on the constrained directions
     cov_fold, n_fold = _fold_covariance(problem, x, r, J, weight, cov, fold_repeats)
-    cov = cov + cov_fold
+    error, n_fine = _discretisation_error(problem, x, hessian) if discretisation else (np.zeros(P), 0)
+    cov = cov + cov_fold + np.outer(np.nan_to_num(error), np.nan_to_num(error))
     unconstrained = dead | np.any(null[None, :] & (V**2 > 1e-12), axis=1)
     sd = np.where(unconstrained, np.inf, np.sqrt(np.clip(np.diag(cov), 0, None)))
     cov = np.where(unconstrained[:, None] | unconstrained[None, :], np.inf, cov)
-    return cov, sd, 2 * P + n_fold
+    return cov, sd, np.where(unconstrained, np.nan, error), 2 * P + n_fold + n_fine
+
+
+DISCRETISATION_TOLERANCE = 0.01
+"""Largest estimated discretisation error of a fitted value (relative) that `fit_joint`
+accepts without refining the meshes of its refinable terms and fitting again."""
+
+MAX_REFINEMENTS = 2
+"""How many times `fit_joint` refines a mesh whose discretisation error is too large."""
+
+DISCRETISATION_ORDER = 2
+"""Convergence order of the lab meshes in their element size (measured: the cantilever's
+chord angle error falls 3.7× per halving)."""
+
+
+def _discretisation_error(problem: Problem, x: np.ndarray, hessian: np.ndarray) -> tuple[np.ndarray, int]:
+    """Estimated error of the fitted log-factors x (p,) due to the mesh, and the drapes it took.
+
+    Every term that can be refined (`Term.refined`: the cantilever) is simulated once more
+    at x on a mesh of half the element size. The Newton step that the change in the loss
+    gradient would cause, δx = −H⁻¹ Δ∇(½ Σ r²) with H the loss's Hessian (`hessian`, (p, p)),
+    is the refit the finer mesh would give (gradients, not residual differences: point-to-
+    surface distances are unsigned, and their changes are far from linear where a scan fits
+    well). With error ∝ hᵏ (`DISCRETISATION_ORDER`), the fit on this mesh is off by
+    −δx / (1 − 2⁻ᵏ) (this minus the limit of fine meshes); NaN in directions H does not
+    constrain."""
+    change, n = np.zeros(problem.size), 0
+    fabric = problem.params.fabric(jnp.asarray(x))
+    for term in problem.terms:
+        fine = term.refined()
+        if fine is None:
+            continue
+        gradients = []
+        for t in (term, fine):
+            drape = t.drape(fabric)
+            n += 1
+            if not bool(jnp.all(drape.converged)):
+                warnings.warn(f"the refined {term.scene} drape did not settle: its discretisation error is not "
+                              "estimated", stacklevel=4)
+                break
+            shared, setup = t.shared()
+            gradients.append(np.asarray(_evaluate_term(problem.params, shared, x, drape.positions, setup)[1]))
+        else:
+            change += gradients[1] - gradients[0]
+    if n == 0:
+        return np.zeros(problem.size), 0
+    w, V = np.linalg.eigh(hessian)
+    ok = w > 1e-10 * max(w.max(initial=0.0), 1e-300)
+    step = -(V[:, ok] / w[ok]) @ (V[:, ok].T @ change)
+    loose = np.any(~ok[None, :] & (V**2 > 1e-12), axis=1)
+    return np.where(loose, np.nan, -step / (1.0 - 2.0**-DISCRETISATION_ORDER)), n
 
 
 def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarray, weight: np.ndarray,
@@ -555,6 +624,7 @@ def fit_joint(
     uncertainty: bool = True,
     fold_repeats: int = FOLD_REPEATS,
     scale: dict | None = None,
+    discretisation: bool = True,
 ) -> FitResult:
     """Fit one fabric to several measurements at once.
 
@@ -584,6 +654,12 @@ def fit_joint(
         fold_repeats: fresh fold patterns per Cusick term simulated at the optimum; their
             effect on the fit is part of the stderr (0: leave it out, which understates
             the uncertainty of a fit that relies on a Cusick drape).
+        discretisation: estimate the error the mesh causes (two more drapes per cantilever
+            term, one at half the element size; `_discretisation_error`) and include it in
+            the standard errors; where it exceeds `DISCRETISATION_TOLERANCE`, refine the
+            meshes (sized for the fitted fabric's bending length, at least twice as fine)
+            and fit again from there, up to `MAX_REFINEMENTS` times. A mesh given by
+            `resolution` or `elements` is kept.
         scale: expected relative standard errors of free parameters by name (e.g. the
             `relative_stderr()` of earlier fits of the same fabric): they scale the
             optimiser's variables (`variable_scale`). Parameters not named are scaled by
@@ -607,12 +683,15 @@ def fit_joint(
     if not measurements:
         raise ValueError("nothing to fit: no measurements given")
     params = Parameters(free, fabric)
-    terms = []
+    terms, mesh_given = [], []
     for m in measurements:
         if not (isinstance(m, (tuple, list)) and len(m) in (2, 3)):
             raise ValueError("each measurement must be a (scene, target, kwargs) triple")
         scene, target, kwargs = (*m, {}) if len(m) == 2 else m
-        terms.append(make_term(scene, target, kwargs, fabric, noise))
+        made = make_terms(scene, target, kwargs, fabric, noise)
+        terms.extend(made)
+        # a mesh the user chose is kept (its discretisation error is still estimated)
+        mesh_given.extend([kwargs.get("resolution") is not None or kwargs.get("elements") is not None] * len(made))
     problem = Problem(params, tuple(terms))
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)
@@ -692,6 +771,25 @@ def fit_joint(
     r = problem.evaluate(x)[0]
     drapes = problem.drapes(jnp.asarray(x))
     settled = all(bool(jnp.all(d.converged)) for d in drapes) and np.all(np.isfinite(r))
+    nothing = (np.full((problem.size,) * 2, np.nan), np.full(problem.size, np.nan), np.full(problem.size, np.nan), 0)
+    cov, sd_x, err_x, n_jac = _uncertainty(problem, x, r, fold_repeats, discretisation) if settled and uncertainty \
+        else nothing
+    # Where the mesh errs by more than the tolerance, fit again on finer meshes (sized for
+    # the fitted fabric, so the mesh never depends on the start) from where this fit ended
+    for _ in range(MAX_REFINEMENTS if discretisation and uncertainty else 0):
+        fitted_now = params.fabric(jnp.asarray(x))
+        terms = tuple(t if given else (t.refined(fitted_now) or t) for t, given in zip(problem.terms, mesh_given))
+        refinable = any(a is not b for a, b in zip(terms, problem.terms))
+        if not (refinable and settled and np.max(np.abs(np.nan_to_num(err_x))) > DISCRETISATION_TOLERANCE):
+            break
+        best, problem = optimise(Problem(params, terms, scale=problem.scale).around(x, RESTART_RADIUS), x)
+        x = np.asarray(problem.bounded(best.x))
+        r = problem.evaluate(x)[0]
+        drapes = problem.drapes(jnp.asarray(x))
+        settled = all(bool(jnp.all(d.converged)) for d in drapes) and np.all(np.isfinite(r))
+        n_refit = n_jac
+        cov, sd_x, err_x, n_jac = _uncertainty(problem, x, r, fold_repeats, discretisation) if settled else nothing
+        n_jac += n_refit
     status = int(best.status)
     grad_inf = float(np.max(np.abs(np.asarray(best.jac)))) if best.jac is not None else np.inf
     # BFGS's line search fails where the loss is flat to round-off (or to the kinks of a
@@ -706,12 +804,12 @@ def fit_joint(
         why = {1: "reached maxiter", 2: "NaN or inf in the loss"}.get(status, "line search failed")
         message = f"did not converge: {why} after {int(best.nit)} iterations (|grad| {grad_inf:.1e})"
 
-    cov, sd_x, n_jac = _uncertainty(problem, x, r, fold_repeats) if settled and uncertainty else (
-        np.full((problem.size,) * 2, np.nan), np.full(problem.size, np.nan), 0)
     fitted = params.fabric(jnp.asarray(x))
     values = params.values(fitted)
     p = params.size
     stderr = {name: np.abs(np.asarray(values[name])) * sd_x[i] for i, name in enumerate(free)}
+    # a log-factor error e: the limit of fine meshes is value·exp(−e)
+    mesh_error = {name: -np.asarray(values[name]) * np.expm1(-err_x[i]) for i, name in enumerate(free)}
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov[:p, :p] / np.outer(sd_x[:p], sd_x[:p])
     identifiable = {name: bool(np.isfinite(sd_x[i]) and sd_x[i] < UNIDENTIFIABLE) for i, name in enumerate(free)}
@@ -723,7 +821,8 @@ def fit_joint(
     rms = [float(np.sqrt(np.mean((np.asarray(r[rows]) * t.noise) ** 2)))
            for t, rows in zip(problem.terms, problem.term_rows())]
     result = FitResult(
-        fabric=fitted, free=free, values=values, stderr=stderr, correlation=corr, identifiable=identifiable,
+        fabric=fitted, free=free, values=values, stderr=stderr, discretisation=mesh_error, correlation=corr,
+        identifiable=identifiable,
         loss=float(0.5 * np.mean(r**2)) if settled else float("nan"), rms=rms, history=recorder.history,
         n_evals=nfev + n_jac + n_scale + len(history), seconds=time.perf_counter() - t0, converged=bool(converged),
         message=message, drapes=drapes, targets=tuple(np.asarray(t.data) for t in problem.terms),
@@ -745,7 +844,7 @@ def _warn_single_strip(problem: Problem) -> None:
 def fit(scene: str | Callable, target, *, fabric: Fabric, free: Sequence[str] | str = ("bend",),
         noise: float = 5e-4, starts: int = 1, maxiter: int = 40, gtol: float | None = None,
         progress: Callable[[dict], None] | None = None, checkpoint=None, resume: bool = False,
-        should_stop=None, **scene_kwargs) -> FitResult:
+        should_stop=None, discretisation: bool = True, **scene_kwargs) -> FitResult:
     """Fit the free parameters of `fabric` to one measurement.
 
     Args:
@@ -761,7 +860,7 @@ def fit(scene: str | Callable, target, *, fabric: Fabric, free: Sequence[str] | 
     """
     return fit_joint([(scene, target, scene_kwargs)], fabric=fabric, free=free, noise=noise, starts=starts,
                      maxiter=maxiter, gtol=gtol, progress=progress, checkpoint=checkpoint, resume=resume,
-                     should_stop=should_stop)
+                     should_stop=should_stop, discretisation=discretisation)
 
 
 __all__ = ["FitInterrupted", "FitResult", "IdentifiabilityWarning", "Problem", "UNIDENTIFIABLE", "fit",

@@ -13,13 +13,14 @@ import time
 from pathlib import Path
 
 from clothjax.cli import (SCENES, UsageError, add_fabric_arguments, add_geometry_arguments, describe,
-                          fabric_from_args, number, scene_arguments)
+                          fabric_from_args, floats, number, scene_arguments)
 
 
 def register(sub) -> None:
     """Add `fit` and `demo` to the `clothjax` command's subparsers."""
     fit = sub.add_parser("fit", help="calibrate a fabric to a measured drape (writes .h5 + .png report)")
-    fit.add_argument("scene", choices=SCENES)
+    fit.add_argument("scene", choices=SCENES + ("kes",),
+                     help="the test; kes: Kawabata readings compared with the fabric itself (--kes-b, --kes-g)")
     fit.add_argument("--target",
                      help="measurement: scan (.ply .obj .stl .xyz .csv .h5, m; of a pulled specimen with "
                           "--extension) or Cusick shadow (radii .csv/.h5, or an image with --pixel-size)")
@@ -32,6 +33,17 @@ def register(sub) -> None:
     fit.add_argument("--force-noise", type=number, default=0.005,
                      help="noise of each force reading, relative (default 0.005: a class 0.5 machine)")
     fit.add_argument("--angle-noise", type=number, default=1.0, help="noise of the shear angles, degrees (default 1)")
+    fit.add_argument("--bending-length", type=floats, metavar="C[,C_WEFT]",
+                     help="cantilever: measured bending length(s), m (ASTM D1388: half the overhang at 41.5°), "
+                          "one value or warp,weft")
+    fit.add_argument("--bending-length-sd", type=number, default=5e-4, help="its standard error, m (default 0.5 mm)")
+    fit.add_argument("--dc", type=number, help="cusick: measured drape coefficient, in (0, 1)")
+    fit.add_argument("--nodes", type=int, help="cusick: counted nodes (folds) of that drape, at least 3")
+    fit.add_argument("--dc-sd", type=number, default=0.01, help="standard error of --dc (default 0.01)")
+    fit.add_argument("--kes-b", type=floats, metavar="B[,B_WEFT]", help="kes: KES-FB2 bending rigidity, gf·cm²/cm")
+    fit.add_argument("--kes-g", type=number, help="kes: KES-FB1 shear stiffness, gf/(cm·deg)")
+    fit.add_argument("--kes-sd", type=number, default=0.05, help="relative standard error of the KES readings "
+                                                                 "(default 0.05)")
     fit.add_argument("--out", required=True, help="fit result, .h5 (the report goes next to it as .png)")
     fit.add_argument("--free", default="bend", help="parameters to fit, comma-separated (default bend): "
                      "density, stretch, stretch_warp, stretch_weft, shear, bend, bend_warp, bend_weft")
@@ -142,16 +154,25 @@ def _cmd_fit(args) -> int:
                          f"not {args.scene}")
     if args.shear_angles and args.scene != "bias":
         raise UsageError("--shear-angles are a bias-extension measurement")
-    if not (args.target or args.force_extension or args.shear_angles):
-        raise UsageError("nothing to fit: give --target" + (", --force-extension or --shear-angles" if pull else ""))
+    numbers = _lab_numbers(args)
+    if args.scene == "kes" and args.target:
+        raise UsageError("the kes scene takes KES readings (--kes-b, --kes-g), not a --target")
+    if not (args.target or args.force_extension or args.shear_angles or numbers):
+        more = {"cantilever": " or --bending-length", "cusick": " or --dc"}.get(args.scene, "")
+        raise UsageError("nothing to fit: " + ("give --kes-b and/or --kes-g" if args.scene == "kes" else
+                         "give --target" + (", --force-extension or --shear-angles" if pull else more)))
     if pull and args.target and args.extension is None:
         raise UsageError("a scan of a pulled specimen (--target) needs the --extension (m) it was taken at")
     for name, value in (("--force-noise", args.force_noise), ("--angle-noise", args.angle_noise),
                         ("--noise", args.noise)):
         if not (value > 0 and value < float("inf")):
             raise UsageError(f"{name} must be a positive number, got {value}")
-    geometry = scene_arguments(args, args.scene)
+    geometry = {} if args.scene == "kes" else scene_arguments(args, args.scene)
     measurements = []
+    if numbers is not None:
+        # a bending length sets each strip's overhang and grain itself
+        kwargs = {"width": geometry["width"]} if args.scene == "cantilever" else dict(geometry)
+        measurements.append((args.scene, numbers, kwargs))
     # fail on the measurements before announcing any work
     if args.target:
         kwargs = {**geometry, "noise": args.noise}
@@ -170,6 +191,34 @@ def _cmd_fit(args) -> int:
                              {**geometry, "noise": args.angle_noise}))
     return _run_fit(measurements, fabric_from_args(args), args.free, out, resume=args.resume,
                     starts=args.starts, maxiter=args.maxiter)
+
+
+def _lab_numbers(args):
+    """The lab numbers given on the command line as a `fitting` target (or None); flags that
+    do not belong to the scene are refused."""
+    from .targets import KES, BendingLength, DrapeCoefficient
+    from .terms import STRIP_LENGTH
+
+    given = {"cantilever": args.bending_length is not None, "cusick": args.dc is not None or args.nodes is not None,
+             "kes": args.kes_b is not None or args.kes_g is not None}
+    flags = {"cantilever": "--bending-length", "cusick": "--dc and --nodes", "kes": "--kes-b and --kes-g"}
+    for scene, present in given.items():
+        if present and scene != args.scene:
+            raise UsageError(f"{flags[scene]} are for the {scene} scene, not {args.scene}")
+    if args.scene == "cantilever" and given["cantilever"]:  # its strips' overhangs and grains are its own
+        target = BendingLength.of(args.bending_length, sd=args.bending_length_sd)
+        for grain, c in target.grains():
+            if 2 * c >= STRIP_LENGTH:
+                raise UsageError(f"--bending-length ({grain}) {c:g} m needs an overhang of {2 * c:g} m, longer "
+                                 f"than the {STRIP_LENGTH:g} m strip: bending lengths are in metres")
+        return target
+    if args.scene == "cusick" and given["cusick"]:
+        if args.dc is None:
+            raise UsageError("--nodes needs the --dc it was counted with")
+        return DrapeCoefficient(args.dc, args.nodes, args.dc_sd)
+    if args.scene == "kes" and given["kes"]:
+        return KES(B=args.kes_b, G=args.kes_g, relative_sd=args.kes_sd)
+    return None
 
 
 def _cmd_demo(args) -> int:

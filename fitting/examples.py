@@ -55,6 +55,18 @@ def strip_scan(drape, rng: np.random.Generator, n: int = 400, noise: float = 5e-
     return points
 
 
+def reference_strip(fabric: cj.Fabric, **kwargs):
+    """A cantilever strip (`lab.cantilever(fabric, **kwargs)`) on twice the elements along
+    it that `lab.cantilever_elements` gives for the fabric's bending length: synthetic
+    measurements that do not share a fit's discretisation error (as real strips do not)."""
+    from clothjax import lab
+
+    grain = lab.GRAINS[kwargs.get("direction", "warp")]
+    c = float((lab.strip_rigidity(fabric, grain) / (fabric.density * cj.GRAVITY)) ** (1 / 3))
+    n_u, n_v = lab.cantilever_elements(kwargs.get("length", 0.15), kwargs.get("width", 0.025), bending_length=c)
+    return lab.cantilever(fabric, **{**kwargs, "elements": (2 * n_u, n_v)})
+
+
 def pulled_scan(drape, rng: np.random.Generator, n: int = 400, noise: float = 1e-3) -> np.ndarray:
     """A synthetic scan of a pulled specimen: (n, 3) surface points, m, with Gaussian noise
     (σ = `noise` m per coordinate)."""
@@ -78,7 +90,7 @@ def synthetic_measurements(fabric: cj.Fabric, seed: int = 0) -> dict:
     groups = {}
     for d in ("warp", "weft"):
         groups[f"cantilever_{d}"] = ("cantilever", {"direction": d, "length": 0.15, "width": 0.025}, 5e-4,
-                                     {"points": strip_scan(lab.cantilever(fabric, direction=d), rng)})
+                                     {"points": strip_scan(reference_strip(fabric, direction=d), rng)})
     _, radius = lab.shadow_profile(lab.cusick(fabric, seed=CUSICK_SEED), 360)
     groups["cusick"] = ("cusick", {"specimen_diameter": 0.30, "support_diameter": 0.18}, 1e-3,
                         {"radius": np.asarray(radius) + rng.normal(0.0, 1e-3, 360)})
@@ -162,6 +174,10 @@ def fit_five(measurements: list[tuple], start: cj.Fabric, progress=None, stage=N
     bending = fit_joint(strips, fabric=membrane.fabric, free=BENDING, **quiet)
     stage(3, "all five parameters to all the tests together")
     scale = {**membrane.relative_stderr(), **bending.relative_stderr()}
+    # the strips on the meshes stage 2 refined them to (the joint fit keeps them)
+    meshes = {id(m): dict(t.kwargs).get("elements") for m, t in zip(strips, bending.terms)}
+    measurements = [(m[0], m[1], {**m[2], "elements": meshes[id(m)]}) if meshes.get(id(m)) else m
+                    for m in measurements]
     return fit_joint(measurements, fabric=bending.fabric, free=FIVE, progress=progress, scale=scale, **options)
 
 

@@ -20,13 +20,48 @@ def _describe_term(t) -> str:
     kw = dict(t.kwargs)
     extra = f" {kw['direction']}" if "direction" in kw else ""
     what = {"contour": "shadow contour", "force": f"force at {t.size} extensions",
-            "angle": f"shear angle at {t.size} extensions"}.get(t.kind, f"{t.size} points")
+            "angle": f"shear angle at {t.size} extensions", "length": "bending length",
+            "dc": "drape coefficient", "kes": "KES " + ", ".join(_number_labels(t))}.get(t.kind, f"{t.size} points")
     return f"{name}{extra} ({what})"
+
+
+NUMBER_KINDS = ("length", "kes", "dc")
+"""Terms that compare a few lab numbers (plotted as measured ± sd beside the fitted values)."""
+
+
+def _number_labels(t) -> list[str]:
+    if t.kind == "kes":
+        return list(dict(t.kwargs)["fields"])
+    if t.kind == "length":
+        return [f"c {dict(t.kwargs).get('direction', 'warp')}"]
+    return ["DC"]
+
+
+def _plot_numbers(ax, ax_r, term, drape, target, title) -> None:
+    """A lab number term: measured ± its noise and the fitted value, and their residuals."""
+    labels = _number_labels(term)
+    k = np.arange(len(labels))
+    scale, unit = (1e2, "cm") if term.kind == "length" else (1.0, {"kes": "KES units", "dc": ""}[term.kind])
+    noise = np.broadcast_to(np.asarray(term.noise), np.shape(target))
+    fitted = np.asarray(target) + np.asarray(term.differences(drape))
+    ax.errorbar(k, scale * np.asarray(target), yerr=scale * noise, fmt="ko", ms=4, capsize=3, label="measured (± sd)")
+    ax.plot(k, scale * fitted, "C1s", ms=5, label="fitted")
+    ax.set_xticks(k, labels)
+    ax.set_xlim(-0.7, len(labels) - 0.3)
+    ax.set_ylabel(unit)
+    ax.set_title(f"{title}: measured vs fitted")
+    ax_r.axhline(0.0, color="0.6", lw=0.8)
+    ax_r.bar(k, (fitted - np.asarray(target)) / noise, color="C1")
+    ax_r.set_xticks(k, labels)
+    ax_r.set_ylabel("(fitted − measured) / sd")
+    ax_r.set_title("residuals")
 
 
 def _amount(value: float, unit: str) -> str:
     """A residual in its unit, scaled for reading (mm for lengths)."""
-    return f"{1e3 * value:.3g} mm" if unit == "m" else f"{value:.3g} {'°' if unit == 'deg' else unit}"
+    if unit == "m":
+        return f"{1e3 * value:.3g} mm"
+    return f"{value:.3g}" + {"deg": "°", "DC": " (DC)", "KES": " (KES units)"}.get(unit, f" {unit}")
 
 
 def _lab_units(name: str, value: float, sd: float, density: float) -> str:
@@ -57,6 +92,13 @@ def _rows(result):
             yield name, name, float(value), float(sd)
 
 
+def _mesh_rows(result):
+    """(label, value, discretisation error) per reported number."""
+    for name, label, value, _ in _rows(result):
+        err = np.asarray(result.discretisation[name])
+        yield label, value, float(err[("warp", "weft").index(label.rsplit("_", 1)[1])] if err.ndim else err)
+
+
 def summary(result) -> str:
     """The fitted parameters with ± one standard error, SI and lab units."""
     from .parameters import UNITS
@@ -70,6 +112,10 @@ def summary(result) -> str:
         flag = "" if result.identifiable[name] else "   <- NOT IDENTIFIABLE from these data"
         lines.append(f"  {label:13s} = {value:.4g} ± {sd:.2g} {UNITS[name.split('_')[0]]} ({rel}); "
                      f"{_lab_units(name, value, sd, density)}{flag}")
+    mesh = [f"{label} {100 * err / abs(value):+.2g} %" for label, value, err in _mesh_rows(result)
+            if np.isfinite(err) and err != 0 and value]
+    if mesh:
+        lines.append(f"  mesh (discretisation) error, included in ±: {', '.join(mesh)}")
     rms = ", ".join(_amount(r, t.unit) for r, t in zip(result.rms, result.terms))
     lines.append(f"  loss {result.loss:.4g}; rms residual per measurement: {rms}; "
                  f"{result.n_evals} drapes in {result.seconds:.1f} s")
@@ -98,6 +144,7 @@ def save_h5(result, path: Path) -> Path:
             f.attrs[f"fabric/{k}"] = v
         for name in result.free:
             f.create_dataset(f"values/{name}", data=np.asarray(result.values[name]))
+            f.create_dataset(f"discretisation/{name}", data=np.asarray(result.discretisation[name]))
             f.create_dataset(f"stderr/{name}", data=np.asarray(result.stderr[name]))
             f["values"].attrs[f"{name}/identifiable"] = result.identifiable[name]
         f.create_dataset("correlation", data=np.asarray(result.correlation))
@@ -159,6 +206,10 @@ def report_png(result, path: Path) -> Path:
         title = _describe_term(t)
         if t.kind in ("force", "angle"):
             _plot_readings(ax, ax_r, t, d, target, title)
+            continue
+        if t.kind in NUMBER_KINDS:
+            _plot_numbers(ax, ax_r, t, d, target, title)
+            ax.legend(loc="best", fontsize=8)
             continue
         res = np.asarray(t.differences(d))
         if t.kind == "contour":

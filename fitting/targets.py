@@ -12,6 +12,12 @@ And the readings of the tensile and bias-extension tests:
 - `ShearAngles`: the central shear angle of a bias-extension specimen (degrees, measured
   on a photograph) at clamp displacements (m).
 
+And the numbers labs report:
+
+- `BendingLength`: the cantilever test's bending lengths per grain (m).
+- `KES`: Kawabata readings, bending rigidity B and shear stiffness G in KES units.
+- `DrapeCoefficient`: the Cusick test's drape coefficient and node count.
+
 `load_target` turns whatever a lab hands over (arrays, trimesh objects, mesh/point files,
 text tables, HDF5 files, shadow photographs) into one of these; `check_units` catches
 targets recorded in millimetres or centimetres before they silently wreck a fit.
@@ -26,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ForceExtension", "PointCloud", "ShadowContour", "ShearAngles", "check_units", "load_target",
+__all__ = ["BendingLength", "DrapeCoefficient", "ForceExtension", "KES", "LAB_NUMBERS", "PointCloud", "ShadowContour", "ShearAngles", "check_units", "load_target",
            "read_readings"]
 
 TWO_PI = 2.0 * math.pi
@@ -215,6 +221,137 @@ class ShearAngles:
             raise ValueError(f"shear angles must be in degrees between -90 and 90, got {np.abs(a).max():g}")
         object.__setattr__(self, "extension", e)
         object.__setattr__(self, "angle", a)
+
+
+# ------------------------------------------------------------------------------ lab numbers
+def _positive(value, field: str, unit: str, allow_none: bool = True) -> float | None:
+    """A positive finite float (or None), else a ValueError naming the field."""
+    if value is None and allow_none:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{field} must be a number in {unit}, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{field} must be positive and finite, in {unit}, got {v:g}")
+    return v
+
+
+def _per_grain(value, field: str, unit: str) -> tuple[float | None, float | None]:
+    """(warp, weft) from a number, a pair, or None; each positive and finite (or None)."""
+    if value is None:
+        return None, None
+    values = np.atleast_1d(np.asarray(value, dtype=object))
+    if values.ndim != 1 or values.size not in (1, 2):
+        raise ValueError(f"{field} must be one value or a (warp, weft) pair, in {unit}")
+    if values.size == 1:
+        v = _positive(values[0], field, unit)
+        return v, v
+    return _positive(values[0], f"{field} (warp)", unit), _positive(values[1], f"{field} (weft)", unit)
+
+
+BENDING_LENGTH_NOISE = 5e-4
+"""Default standard error of a bending length, m: the overhang is read to the nearest
+millimetre (ASTM D1388), half a millimetre on c = overhang / 2, and specimens differ more."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BendingLength:
+    """Bending lengths from the cantilever test (ASTM D1388 / ISO 9073-7 / BS 3356), m.
+
+    A strip slid over the edge until its tip meets the 41.5° line has an overhang of two
+    bending lengths: c = overhang / 2. warp, weft: c of strips cut along each (either may
+    be None; a single number for `c` means both). sd: standard error of each value, m
+    (default `BENDING_LENGTH_NOISE`)."""
+
+    warp: float | None = None
+    weft: float | None = None
+    sd: float = BENDING_LENGTH_NOISE
+
+    def __post_init__(self):
+        object.__setattr__(self, "warp", _positive(self.warp, "bending length (warp)", "m"))
+        object.__setattr__(self, "weft", _positive(self.weft, "bending length (weft)", "m"))
+        object.__setattr__(self, "sd", _positive(self.sd, "bending length sd", "m", allow_none=False))
+        if self.warp is None and self.weft is None:
+            raise ValueError("a bending length needs a warp or a weft value (m)")
+        for name in ("warp", "weft"):
+            c = getattr(self, name)
+            if c is not None and c > 0.5:
+                raise ValueError(f"bending length ({name}) {c:g} m is not a fabric's (about 1-10 cm): give it in metres")
+
+    @classmethod
+    def of(cls, value, sd: float = BENDING_LENGTH_NOISE) -> "BendingLength":
+        """From one number (both grains) or a (warp, weft) pair, m."""
+        warp, weft = _per_grain(value, "bending length", "m")
+        return cls(warp, weft, sd)
+
+    def grains(self) -> list[tuple[str, float]]:
+        """(direction, c) of each value given."""
+        return [(g, c) for g, c in (("warp", self.warp), ("weft", self.weft)) if c is not None]
+
+
+KES_NOISE = 0.05
+"""Default relative standard error of a KES-F reading: specimens of one fabric differ by
+about 5 % in KES-FB1/FB2 values."""
+
+
+@dataclasses.dataclass(frozen=True)
+class KES:
+    """Kawabata (KES-F) readings in their own units: B (KES-FB2 bending rigidity,
+    gf·cm²/cm, one value or (warp, weft)) and/or G (KES-FB1 shear stiffness,
+    gf/(cm·degree)). relative_sd: their standard errors, as a fraction of each reading
+    (default `KES_NOISE`)."""
+
+    B: object = None
+    G: float | None = None
+    relative_sd: float = KES_NOISE
+
+    def __post_init__(self):
+        if self.B is not None:
+            object.__setattr__(self, "B", _per_grain(self.B, "KES B", "gf·cm²/cm"))
+        object.__setattr__(self, "G", _positive(self.G, "KES G", "gf/(cm·deg)"))
+        object.__setattr__(self, "relative_sd", _positive(self.relative_sd, "KES relative_sd", "a fraction",
+                                                          allow_none=False))
+        if self.B is None and self.G is None:
+            raise ValueError("a KES reading needs B or G")
+
+
+DRAPE_COEFFICIENT_NOISE = 0.01
+"""Default standard error of a measured drape coefficient: drape meters repeat to about
+±0.01 on one specimen (the spread between fold patterns is added by the fit)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DrapeCoefficient:
+    """A Cusick drape test's numbers (BS 5058 / ISO 9073-9): the drape coefficient dc in
+    (0, 1) and, if counted, the number of nodes (folds, at least 3). sd: the standard
+    error of dc (default `DRAPE_COEFFICIENT_NOISE`; the fit adds the spread of DC between
+    the fold patterns one fabric forms)."""
+
+    dc: float
+    nodes: int | None = None
+    sd: float = DRAPE_COEFFICIENT_NOISE
+
+    def __post_init__(self):
+        try:
+            dc = float(self.dc)
+        except (TypeError, ValueError):
+            raise ValueError(f"drape coefficient must be a number between 0 and 1, got {self.dc!r}") from None
+        if not (math.isfinite(dc) and 0 < dc < 1):
+            raise ValueError(f"drape coefficient must be between 0 and 1 (exclusive), got {dc:g}")
+        nodes = self.nodes
+        if nodes is not None:
+            if isinstance(nodes, bool) or not float(nodes).is_integer():
+                raise ValueError(f"node count must be a whole number, got {nodes!r}")
+            nodes = int(nodes)
+            if nodes < 3:
+                raise ValueError(f"node count must be at least 3 (a Cusick drape has 3 or more folds), got {nodes}")
+        object.__setattr__(self, "dc", dc)
+        object.__setattr__(self, "nodes", nodes)
+        object.__setattr__(self, "sd", _positive(self.sd, "drape coefficient sd", "DC units", allow_none=False))
+
+
+LAB_NUMBERS = (BendingLength, KES, DrapeCoefficient)
 
 
 def read_readings(path, kind: str = "force") -> ForceExtension | ShearAngles:

@@ -20,6 +20,7 @@ fit drives to zero:
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import warnings
 from collections.abc import Callable
@@ -30,11 +31,15 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from clothjax import Drape, Fabric, lab
+from clothjax.fabric import GRAVITY, KES_B, KES_G
 
 from . import losses
-from .targets import ForceExtension, ShadowContour, ShearAngles, check_units, load_target
+from .targets import (KES, LAB_NUMBERS, BendingLength, DrapeCoefficient, ForceExtension, ShadowContour, ShearAngles,
+                      check_units, load_target)
 
-SCENES = ("cantilever", "cusick", "tensile", "bias")
+SCENES = ("cantilever", "cusick", "tensile", "bias", "kes")
+"""The built-in scenes. "kes" simulates nothing: the Kawabata instruments measure the
+fabric's stiffness itself, and a `KES` reading is compared with the fabric's values."""
 
 PULL_SCENES = ("tensile", "bias")
 """The scenes that pull a specimen between two clamps (`lab.tensile`, `lab.bias_extension`)."""
@@ -46,7 +51,7 @@ FORCE_NOISE = 0.005
 ANGLE_NOISE = 1.0
 """Default noise of a shear angle measured on a photograph, degrees."""
 
-UNITS = {"points": "m", "contour": "m", "force": "N", "angle": "deg"}
+UNITS = {"points": "m", "contour": "m", "force": "N", "angle": "deg", "length": "m", "kes": "KES", "dc": "DC"}
 """The unit of each kind of term's data, noise and residual distances."""
 
 N_ANGLES = 360
@@ -75,24 +80,43 @@ def shadow_quantiles(radius: Float[Array, "... 360"]) -> Float[Array, "... 12"]:
     return r.reshape(*r.shape[:-1], QUANTILES, -1).mean(-1)
 
 
-def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, solved: bool = False) -> Drape:
+def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, solved: bool = False,
+              setup=None) -> Drape:
     """The drape of `scene` for `fabric` (lab scenes do not throw: a fit handles failures).
 
     `start`: for a lab scene, a start shape to continue from (see `lab.cusick`); with
     `solved`, the equilibrium itself, settled earlier: the drape is then only checked
-    there, which gives its implicit gradient without the solver (`settle`'s max_steps=0)."""
+    there, which gives its implicit gradient without the solver (`settle`'s max_steps=0).
+    `setup`: a cantilever's (cloth, scene) as data (see `Term.shared`)."""
     kw = dict(kwargs)
     if solved:
         kw["max_steps"] = 0
     if scene == "cantilever":
-        return lab.cantilever(fabric, throw=False, start=start, **kw)
+        return lab.cantilever(fabric, throw=False, start=start, setup=setup, **kw)
     if scene == "cusick":
         return lab.cusick(fabric, throw=False, start=start, **kw)
     if scene == "tensile":
         return lab.tensile(fabric, throw=False, start=start, **kw)
     if scene == "bias":
         return lab.bias_extension(fabric, throw=False, start=start, **kw)
+    if scene == "kes":
+        return _fabric_only(fabric)
     return scene(fabric, **kw)
+
+
+def _fabric_only(fabric: Fabric) -> Drape:
+    """The "drape" of the "kes" scene: no cloth, only the fabric, whose values are compared."""
+    return Drape(positions=jnp.zeros((0, 3)), faces=jnp.zeros((0, 3), jnp.int32), uv=jnp.zeros((0, 2)),
+                 fabric=fabric, held=jnp.zeros(0, bool), steps=jnp.asarray(0), residual=jnp.asarray(0.0),
+                 converged=jnp.asarray(True), kind="kes")
+
+
+KES_FIELDS = {
+    "B_warp": lambda f: f.bend[..., 0] / KES_B,
+    "B_weft": lambda f: f.bend[..., 1] / KES_B,
+    "G": lambda f: f.shear / KES_G,
+}
+"""The fabric's KES-F values, in KES units (gf·cm²/cm, gf/(cm·deg))."""
 
 
 def reseeded(kwargs: tuple, offset: int) -> tuple:
@@ -120,9 +144,12 @@ class Term(eqx.Module):
     Attributes:
         scene: one of `SCENES` or a callable fabric -> Drape (static).
         kwargs: the scene's keyword arguments as sorted (name, value) pairs (static).
-        kind: "points", "contour", "force" or "angle" (static; units in `UNITS`).
+        kind: "points", "contour", "force", "angle", or a lab number: "length" (bending
+            length), "kes" (KES-F readings), "dc" (drape coefficient) (static; units in
+            `UNITS`).
         data: (M, 3) measured points, m; (QUANTILES,) shadow summary, m; (K,) forces, N;
-            or (K,) central shear angles, degrees.
+            (K,) central shear angles, degrees; (1,) bending length, m; (K,) KES readings
+            (the `KES_FIELDS` named by the kwargs' "fields"); or (1,) drape coefficient.
         noise: measurement noise σ in the data's units, () or one per datum: residuals are
             differences / σ. For a shadow it includes the spread between repeats of the
             test (fold patterns differ).
@@ -155,12 +182,50 @@ class Term(eqx.Module):
         """Whether the scene is one of `SCENES` (which can differentiate a drape settled earlier)."""
         return isinstance(self.scene, str)
 
-    def drape(self, fabric: Fabric, settled: Float[Array, "N 3"] | None = None) -> Drape:
+    def drape(self, fabric: Fabric, settled: Float[Array, "N 3"] | None = None, setup=None) -> Drape:
         """The drape at `fabric`. `settled`: its equilibrium, solved earlier by `drape(fabric)`
-        (lab scenes only): not solved again, only differentiated (see `run_scene`)."""
+        (lab scenes only): not solved again, only differentiated (see `run_scene`).
+        `setup`: the scene as data, with the term from `shared`."""
         if settled is None:
-            return run_scene(self.scene, fabric, self.kwargs, self.start)
-        return run_scene(self.scene, fabric, self.kwargs, settled, solved=True)
+            return run_scene(self.scene, fabric, self.kwargs, self.start, setup=setup)
+        return run_scene(self.scene, fabric, self.kwargs, settled, solved=True, setup=setup)
+
+    def shared(self) -> tuple["Term", tuple | None]:
+        """The term as a compiled evaluator takes it: (term, setup).
+
+        A cantilever's mesh and scene (`lab.cantilever_scene`) become data (`setup`), and
+        the term keeps as static arguments only what shapes the program (mesh kind,
+        element counts), so strips of every length, width and grain with the same element
+        counts share one compiled gradient. Other scenes: (self, None)."""
+        if self.scene != "cantilever":
+            return self, None
+        kw = dict(self.kwargs)
+        geometry = {k: kw.pop(k) for k in ("length", "width", "direction", "resolution", "elements", "mesh_seed")
+                    if k in kw}
+        setup = lab.cantilever_scene(**geometry, mesh=kw.get("mesh", "grid"))
+        # the mesh kind and element counts fix the arrays' shapes; the start is given
+        kw["elements"] = lab.cantilever_elements(geometry.get("length", 0.15), geometry.get("width", 0.025),
+                                                 geometry.get("resolution"), geometry.get("elements"))
+        return dataclasses.replace(self, kwargs=tuple(sorted(kw.items()))), setup
+
+    def refined(self, fabric: Fabric | None = None) -> "Term | None":
+        """The term on a finer mesh; None where that is not implemented (scenes other than
+        the cantilever). Default: half the element size (twice the elements each way), to
+        estimate the fit's discretisation error. With `fabric`: twice the elements along
+        the strip or, if more, those `lab.cantilever_elements` gives for the fabric's
+        bending length, to refit on."""
+        if self.scene != "cantilever":
+            return None
+        kw = dict(self.kwargs)
+        length, width = kw.get("length", 0.15), kw.get("width", 0.025)
+        n_u, n_v = lab.cantilever_elements(length, width, kw.pop("resolution", None), kw.pop("elements", None))
+        if fabric is None:
+            kw["elements"] = (2 * n_u, 2 * n_v)
+        else:
+            grain = lab.GRAINS.get(kw.get("direction", "warp"), 0.0)
+            c = float((lab.strip_rigidity(fabric, grain) / (fabric.density * GRAVITY)) ** (1 / 3))
+            kw["elements"] = (max(2 * n_u, lab.cantilever_elements(length, width, bending_length=c)[0]), n_v)
+        return dataclasses.replace(self, kwargs=tuple(sorted(kw.items())))
 
     def residuals(self, drape: Drape) -> Float[Array, " M"]:
         """Robust residuals (units of the noise) of `drape` against the measurement; NaN
@@ -177,28 +242,100 @@ class Term(eqx.Module):
             return drape.force - self.data
         if self.kind == "angle":
             return lab.shear_angle(drape) - self.data
+        if self.kind == "length":
+            return jnp.atleast_1d(lab.standard_bending_length(drape)) - self.data
+        if self.kind == "dc":
+            return jnp.atleast_1d(lab.drape_coefficient(drape, N_ANGLES)) - self.data
+        if self.kind == "kes":
+            fields = dict(self.kwargs)["fields"]
+            return jnp.stack([KES_FIELDS[name](drape.fabric) for name in fields]) - self.data
         return losses.point_to_surface(self.data, drape.positions, drape.faces)
 
 
-def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape) -> float:
-    """How much the shadow summary of one drape varies between repeats of the test, m:
-    the RMS difference between fold patterns (`FOLD_SEEDS` more seeds) over √2."""
+def _shadow_summary(drape: Drape) -> Array:
+    return shadow_quantiles(lab.shadow_profile(drape, N_ANGLES)[1])
+
+
+def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape, measure: Callable = _shadow_summary) -> float:
+    """How much `measure(drape)` (default: the shadow summary, m) of one drape varies
+    between repeats of the test: the RMS difference between fold patterns (`FOLD_SEEDS`
+    more seeds) over √2."""
     if scene != "cusick":
         return 0.0
     items = tuple(sorted(kwargs.items()))
-    profiles = [lab.shadow_profile(drape, N_ANGLES)[1]]
+    q = [np.atleast_1d(np.asarray(measure(drape)))]
     for k in range(1, FOLD_SEEDS + 1):
-        profiles.append(lab.shadow_profile(run_scene(scene, fabric, reseeded(items, k)), N_ANGLES)[1])
-    q = np.asarray(shadow_quantiles(jnp.stack(profiles)))
+        q.append(np.atleast_1d(np.asarray(measure(run_scene(scene, fabric, reseeded(items, k))))))
     diffs = [q[i] - q[j] for i in range(len(q)) for j in range(i)]
     return float(np.sqrt(np.mean(np.square(diffs)) / 2))
 
 
-def _check_cantilever(fabric: Fabric, kwargs: dict) -> None:
-    """Raise as `lab.cantilever(fabric, **kwargs)` would for unknown or invalid arguments."""
+def _strip_kwargs(fabric: Fabric, kwargs: dict) -> dict:
+    """A cantilever term's scene arguments, checked as `lab.cantilever(fabric, **kwargs)`
+    would check them. The mesh is the strip's default (`lab.cantilever_elements`) unless
+    given: it must not depend on the fit's start, and the fit refines it where its
+    discretisation error calls for it (`fit_joint`)."""
     inspect.signature(lab.cantilever).bind(fabric, **kwargs)
+    kwargs = dict(kwargs)
+    if kwargs.get("elements") is not None:
+        kwargs["elements"] = tuple(np.atleast_1d(kwargs["elements"]).tolist())
     geometry = inspect.signature(lab.cantilever_scene).parameters
     lab.cantilever_scene(**{k: v for k, v in kwargs.items() if k in geometry})
+    return kwargs
+
+
+def make_terms(scene, target, kwargs: dict, start: Fabric, noise: float) -> tuple[Term, ...]:
+    """The Terms of one measurement: one, or for a lab number one per value that needs its
+    own specimen (a `BendingLength` has a strip per grain)."""
+    if isinstance(target, LAB_NUMBERS):
+        return _lab_number_terms(scene, target, dict(kwargs), start)
+    return (make_term(scene, target, kwargs, start, noise),)
+
+
+STRIP_LENGTH = 0.20
+"""Length of a cantilever test's specimen, m (ASTM D1388: 25 × 200 mm): its overhang, two
+bending lengths, cannot be longer."""
+
+
+def _lab_number_terms(scene, target, kwargs: dict, start: Fabric) -> tuple[Term, ...]:
+    """Terms for a `BendingLength` (cantilever), `KES` ("kes") or `DrapeCoefficient` (cusick)."""
+    wanted = {BendingLength: "cantilever", KES: "kes", DrapeCoefficient: "cusick"}[type(target)]
+    if scene != wanted:
+        raise ValueError(f"a {type(target).__name__} is measured by the {wanted} scene, not {scene!r}")
+    if "noise" in kwargs:
+        raise ValueError(f"give a {type(target).__name__}'s standard error as its own sd, not noise=")
+    if isinstance(target, BendingLength):
+        strip = float(kwargs.pop("strip_length", STRIP_LENGTH))
+        for key in ("length", "direction"):
+            if key in kwargs:
+                raise ValueError(f"a bending length sets the strip's {key} itself (overhang = 2 c, per grain)")
+        terms = []
+        for direction, c in target.grains():
+            if 2 * c >= strip:
+                raise ValueError(f"bending length ({direction}) {c:g} m needs an overhang of {2 * c:g} m, longer "
+                                 f"than the {strip:g} m strip: check its units (m) or give strip_length=")
+            items = tuple(sorted(_strip_kwargs(start, {**kwargs, "length": 2 * c, "direction": direction}).items()))
+            terms.append(Term("cantilever", items, "length", jnp.asarray([c]), jnp.asarray(target.sd)))
+        return tuple(terms)
+    if isinstance(target, KES):
+        if kwargs:
+            raise ValueError(f"the kes scene takes no arguments, got {', '.join(kwargs)}")
+        readings = {}
+        if target.B is not None:
+            readings.update(B_warp=target.B[0], B_weft=target.B[1])
+        if target.G is not None:
+            readings["G"] = target.G
+        data = np.array(list(readings.values()))
+        return (Term("kes", (("fields", tuple(readings)),), "kes", jnp.asarray(data),
+                     jnp.asarray(target.relative_sd * data)),)
+    items = tuple(sorted(kwargs.items()))
+    drape = run_scene(scene, start, items)
+    measure = lambda d: lab.drape_coefficient(d, N_ANGLES)
+    noise = float(np.hypot(target.sd, fold_spread(scene, start, kwargs, drape, measure)))
+    nodes = -1 if target.nodes is None else target.nodes
+    term = Term(scene, items, "dc", jnp.asarray([target.dc]), jnp.asarray(noise), drape.positions, jnp.asarray(nodes))
+    # the folds formed at the start; with a node count, the measured number where it can
+    return (refold(term, start) if nodes >= 0 else term,)
 
 
 def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
@@ -210,6 +347,10 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     if not (isinstance(scene, str) and scene in SCENES) and not callable(scene):
         raise ValueError(f"scene must be one of {', '.join(SCENES)} or a callable fabric -> Drape, got {scene!r}")
     kwargs = dict(kwargs)
+    if isinstance(target, LAB_NUMBERS):
+        raise ValueError(f"a {type(target).__name__} may need several terms: use make_terms")
+    if scene == "kes":
+        raise ValueError("the kes scene compares KES-F readings (fitting.KES), not shapes")
     if isinstance(target, (ForceExtension, ShearAngles)):
         if scene not in PULL_SCENES:
             raise ValueError(f"a {type(target).__name__} record is a tensile or bias-extension measurement: "
@@ -223,8 +364,10 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
         if extension is None or np.ndim(extension) != 0:
             raise ValueError(f"a scan of a {scene} specimen needs the one extension (m) at which it was taken")
     target = load_target(target, pixel_size=kwargs.pop("pixel_size", None), center=kwargs.pop("center", None))
+    if scene == "cantilever":
+        kwargs = _strip_kwargs(start, kwargs)
     items = tuple(sorted(kwargs.items()))
-    drape = _check_cantilever(start, kwargs) if scene == "cantilever" else run_scene(scene, start, items)
+    drape = None if scene == "cantilever" else run_scene(scene, start, items)
     continue_from = drape.positions if scene == "cusick" else None
     check_units(target, _scene_scale(scene, kwargs, drape),
                 what=f"the {scene} scene" if isinstance(scene, str) else "the scene")
@@ -340,5 +483,5 @@ def refold(term: Term, fabric: Fabric) -> Term:
     return term if best is None else eqx.tree_at(lambda t: t.start, term, best.positions)
 
 
-__all__ = ["ANGLE_NOISE", "FORCE_NOISE", "PULL_SCENES", "UNITS", "FOLD_SEARCH", "MIN_COVERAGE", "N_ANGLES", "NODE_SMOOTHING", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "refold", "reseeded", "run_scene",
+__all__ = ["ANGLE_NOISE", "FORCE_NOISE", "PULL_SCENES", "UNITS", "FOLD_SEARCH", "MIN_COVERAGE", "N_ANGLES", "NODE_SMOOTHING", "QUANTILES", "SCENES", "Term", "fold_spread", "make_term", "make_terms", "refold", "reseeded", "run_scene",
            "scan_shadow", "shadow_quantiles"]

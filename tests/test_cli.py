@@ -60,9 +60,9 @@ def strip_scan(tmp_path_factory):
     import trimesh
 
     import clothjax as cj
-    from clothjax import lab
+    from fitting.examples import reference_strip
 
-    drape = lab.cantilever(cj.named_fabrics()["cotton"])
+    drape = reference_strip(cj.named_fabrics()["cotton"])  # finer than the fit's mesh, as a real strip
     pts, _ = trimesh.sample.sample_surface(drape.to_trimesh(), 1200, seed=0)
     pts = pts[pts[:, 0] > 0][:300] + np.random.default_rng(0).normal(0, 5e-4, (300, 3))
     path = tmp_path_factory.mktemp("scan") / "warp.xyz"

@@ -12,6 +12,7 @@ import clothjax as cj
 import fitting
 from clothjax import lab
 from fitting import losses
+from fitting.examples import reference_strip
 
 M = 300  # points per synthetic scan (one size, so the compiled fits are shared between tests)
 
@@ -32,7 +33,7 @@ def scan(drape, seed=0, noise=5e-4, keep=None, outliers=0):
 
 @pytest.fixture(scope="module")
 def strips(cotton):
-    return {d: lab.cantilever(cotton, direction=d) for d in ("warp", "weft")}
+    return {d: reference_strip(cotton, direction=d) for d in ("warp", "weft")}
 
 
 def test_cantilever_bend_recovered_within_uncertainty(cotton, strips):
@@ -43,8 +44,14 @@ def test_cantilever_bend_recovered_within_uncertainty(cotton, strips):
     assert abs(fitted - 1.6e-5) < 3 * sd and sd < 0.02 * fitted
     np.testing.assert_allclose(result.fabric.bend[1] / result.fabric.bend[0], 1e-5 / 1.6e-5)  # ratio kept
     assert result.rms[0] == pytest.approx(5e-4, rel=0.2)  # down to the noise (its normal component)
-    # the optimiser's evaluations, 2 for the uncertainty and 2 for the variable scaling
-    assert result.n_evals == len(result.history) + 2 + 2 and result.seconds > 0
+    # the 15 cm strip is 7.5 bending lengths long: the default 32 elements err by ~6 %, so
+    # the fit refined the mesh once, to 16 elements per bending length, and fitted again
+    assert dict(result.terms[0].kwargs)["elements"] == (128, 5)
+    # the optimiser's evaluations on both meshes, 2 for the variable scaling, and on each
+    # mesh 2 for the uncertainty and 2 for the discretisation estimate (the strip on its
+    # own and on a finer mesh)
+    assert result.n_evals == len(result.history) + 2 + 2 * (2 + 2) and result.seconds > 0
+    assert 0 < result.discretisation["bend"][0] < min(sd, 0.01 * fitted)
 
 
 def test_a_second_fit_compiles_nothing(cotton, strips):
@@ -169,8 +176,8 @@ def test_target_in_millimetres_is_caught(cotton, strips):
 
 # ------------------------------------------------------------------------------ losses
 @pytest.mark.parametrize("batch_size", [256, 8])  # one batch; a loop over batches
-def test_point_to_surface_matches_trimesh(strips, batch_size):
-    d = strips["warp"]
+def test_point_to_surface_matches_trimesh(cotton, batch_size):
+    d = lab.cantilever(cotton)  # triangles of 4.7 × 5 mm: the reference sampling is 0.13 mm apart
     rng = np.random.default_rng(0)
     pts = np.asarray(d.positions)[rng.choice(d.positions.shape[0], 50)] + rng.normal(0, 2e-3, (50, 3))
     ours = np.asarray(losses.point_to_surface(pts, d.positions, d.faces, batch_size=batch_size))
@@ -255,8 +262,8 @@ def test_cusick_stderr_includes_the_fold_pattern(cotton):
     problem = Problem(fitting.Parameters(("bend",), result.fabric), result.terms)
     x = np.zeros(1)
     residuals = np.asarray(problem.residuals(x))
-    _, sd_without, _ = _uncertainty(problem, x, residuals, fold_repeats=0)
-    _, sd_with, _ = _uncertainty(problem, x, residuals, fold_repeats=4)
+    _, sd_without, _, _ = _uncertainty(problem, x, residuals, fold_repeats=0)
+    _, sd_with, _, _ = _uncertainty(problem, x, residuals, fold_repeats=4)
     assert sd_with[0] > sd_without[0]
 
 

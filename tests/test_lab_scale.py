@@ -1,0 +1,153 @@
+"""Calibration at lab scale: meshes sized from the specimen, one compile per mesh topology,
+bounded compiled-program caches, and the fit's discretisation error."""
+
+import gc
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import clothjax as cj
+import fitting
+from clothjax import lab
+from clothjax.compiled import LRUJit, lru_jit
+from fitting.calibrate import _evaluate_term
+
+
+def elastica_points(length, gamma, across=5, along=21, width=0.025):
+    """Noise-free points of the exact heavy elastica of a strip (m), (along·across, 3)."""
+    nodes = np.asarray(lab.heavy_elastica(gamma, n=200)) * length
+    s, k = np.linspace(0, 1, nodes.shape[0]), np.linspace(0, 1, along)
+    x, z = np.interp(k, s, nodes[:, 0]), -np.interp(k, s, nodes[:, 1])
+    return np.concatenate([np.stack([x, np.full(along, v), z], 1) for v in np.linspace(0, width, across)])
+
+
+def test_cantilever_elements_come_from_the_specimen():
+    assert lab.cantilever_elements(0.022, 0.025) == (lab.CANTILEVER_ELEMENTS, lab.CANTILEVER_ACROSS)
+    assert lab.cantilever_elements(0.15, 0.05) == (32, 5)
+    assert lab.cantilever_elements(0.30, 0.025) == (60, 5)  # never coarser than CANTILEVER_SPACING
+    assert lab.cantilever_elements(0.10, 0.025, resolution=0.005) == (20, 5)  # spaced evenly both ways
+    assert lab.cantilever_elements(0.10, 0.025, elements=(12, 3)) == (12, 3)
+    with pytest.raises(ValueError, match="not both"):
+        lab.cantilever_elements(0.10, 0.025, resolution=0.005, elements=(12, 3))
+    with pytest.raises(ValueError, match="elements"):
+        lab.cantilever_elements(0.10, 0.025, elements=(1, 3))
+    with pytest.raises(ValueError, match="elements"):
+        lab.cantilever("cotton", elements="many")
+
+
+def test_strips_of_any_length_share_one_mesh_topology(cotton):
+    (cloth_a, a), (cloth_b, b) = lab.cantilever_scene(0.03, 0.025), lab.cantilever_scene(0.11, 0.04, "weft")
+    assert a.layout == b.layout and cloth_a.faces.shape == cloth_b.faces.shape
+    np.testing.assert_array_equal(cloth_a.faces, cloth_b.faces)
+    np.testing.assert_array_equal(a.free, b.free)  # ordered by cell indices, not by coordinates
+    assert not np.allclose(a.positions, b.positions)
+    lab.cantilever(cotton, length=0.03)
+    kept = cj.settle.n_programs
+    lab.cantilever(cotton, length=0.11, width=0.04, direction="weft")
+    assert cj.settle.n_programs == kept  # the same compiled solver
+
+
+def test_a_cantilever_from_a_given_setup_is_the_same_drape(cotton):
+    plain = lab.cantilever(cotton, length=0.05)
+    setup = lab.cantilever_scene(0.05)
+    given = lab.cantilever(cotton, setup=setup, start=plain.positions, max_steps=0)
+    np.testing.assert_array_equal(given.positions, plain.positions)
+    assert float(lab.bending_length(given)) == pytest.approx(float(lab.bending_length(plain)), rel=1e-12)
+    with pytest.raises(ValueError, match="start"):
+        lab.cantilever(cotton, setup=setup)
+
+
+def test_lru_jit_keeps_the_most_recent_programs_and_still_differentiates():
+    calls = []
+
+    @lru_jit(maxsize=2)
+    def f(x, power):
+        calls.append(x.shape)  # traced once per structure
+        return {"value": jnp.sum(x**power), "power": power}
+
+    for n in (2, 3, 4, 2):
+        out = f(jnp.arange(n, dtype=float), 2)
+        assert out["power"] == 2 and float(out["value"]) == sum(k * k for k in range(n))
+    assert f.n_programs == 2 and len(calls) == 4  # (2,) was dropped for (4,), then traced again
+    f(jnp.arange(4.0), 2)
+    assert len(calls) == 4  # (4,) was kept
+    grad = jax.grad(lambda x: f(x, 3)["value"])(jnp.arange(3.0))
+    np.testing.assert_allclose(grad, 3 * np.arange(3.0) ** 2)
+    batch = jax.vmap(lambda x: f(x, 2)["value"])(jnp.ones((5, 3)))
+    np.testing.assert_allclose(batch, 3.0)
+    assert isinstance(f, LRUJit) and f.__name__ == "f"
+    with pytest.raises(ValueError, match="maxsize"):
+        LRUJit(lambda x: x, maxsize=0)
+
+
+def _mappings() -> int:
+    with open("/proc/self/maps") as f:
+        return sum(1 for _ in f)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+
+def test_thirty_fits_of_different_strips_reuse_their_programs_and_memory_stays_bounded(cotton):
+    # coarse strips (8 × 2 elements) keep this quick; the compiled programs are the same kind
+    from jax import monitoring
+
+    lengths = np.linspace(0.04, 0.12, 30)
+    density, bend = float(cotton.density), float(cotton.bend[0])
+
+    def one(length):
+        gamma = density * cj.GRAVITY * length**3 / bend
+        result = fitting.fit_joint([("cantilever", elastica_points(length, gamma),
+                                     {"length": float(length), "elements": (8, 2)})],
+                                   fabric=cotton.replace(bend=cotton.bend * 2), free=("bend",), uncertainty=False)
+        assert result.converged, result.message
+        return result
+
+    one(lengths[0])
+    gc.collect()
+    maps0, rss0, programs = _mappings(), _rss_mb(), _evaluate_term.n_programs
+    compiled = []
+
+    def listen(event, seconds, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiled.append(seconds)
+
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        results = [one(length) for length in lengths[1:]]
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    gc.collect()
+    assert _evaluate_term.n_programs == programs
+    assert sum(compiled) < 1.0, f"{len(compiled)} compilations took {sum(compiled):.1f} s"
+    assert _mappings() - maps0 < 200
+    assert _rss_mb() - rss0 < 200
+    # each fit had its own strip, and the coarse mesh's error grows as the strip outgrows
+    # the bending length (the clamp's boundary layer gets fewer elements)
+    assert [dict(r.terms[0].kwargs)["length"] for r in results] == pytest.approx(list(lengths[1:]))
+    errors = np.array([r.values["bend"][0] / bend - 1 for r in results])
+    assert np.all(errors > 0) and np.all(np.diff(errors) > 0)
+
+
+def test_the_discretisation_error_is_estimated_and_in_the_uncertainty(cotton):
+    # on 8 elements the strip is 3 % too soft-looking: the estimate must see that
+    length, gamma = 0.05, 10.6
+    bend = float(cotton.density) * cj.GRAVITY * length**3 / gamma
+    start = cotton.replace(bend=jnp.array([2 * bend, 2 * bend]))
+    result = fitting.fit("cantilever", elastica_points(length, gamma), fabric=start, free=("bend",),
+                         length=length, elements=(8, 2))
+    assert result.converged, result.message
+    error = result.values["bend"][0] - bend
+    estimate = result.discretisation["bend"][0]
+    assert 0.01 < error / bend < 0.06
+    assert estimate == pytest.approx(error, rel=0.35)
+    assert result.stderr["bend"][0] >= abs(estimate)
+    assert "discretisation" in result.summary()
+    refined = fitting.fit("cantilever", elastica_points(length, gamma), fabric=start, free=("bend",),
+                          length=length, elements=(8, 2), discretisation=False)
+    assert refined.discretisation["bend"][0] == 0.0
+    assert refined.stderr["bend"][0] < result.stderr["bend"][0]
