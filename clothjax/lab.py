@@ -221,6 +221,12 @@ def strip_rigidity(fabric: Fabric, grain_angle: float) -> Float[Array, ""]:
     return (jnp.sqrt(fabric.bend[..., 0]) * c2 + jnp.sqrt(fabric.bend[..., 1]) * s2) ** 2
 
 
+def strip_bending_length(fabric: Fabric, direction: str = "warp") -> Float[Array, ""]:
+    """Bending length c = (B / ρ g)^⅓ of a strip cut along `direction` ("warp", "weft",
+    "bias"), m, with B its rigidity along the strip (`strip_rigidity`)."""
+    return (strip_rigidity(fabric, GRAINS[direction]) / (fabric.density * GRAVITY)) ** (1.0 / 3.0)
+
+
 def cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: float, grain_angle: float) -> Array:
     """Start shape of the cantilever solve: every cross-section placed on the heavy
     elastica of the strip (`heavy_elastica`), so Newton only corrects the plate effects.

@@ -61,8 +61,7 @@ def reference_strip(fabric: cj.Fabric, **kwargs):
     measurements that do not share a fit's discretisation error (as real strips do not)."""
     from clothjax import lab
 
-    grain = lab.GRAINS[kwargs.get("direction", "warp")]
-    c = float((lab.strip_rigidity(fabric, grain) / (fabric.density * cj.GRAVITY)) ** (1 / 3))
+    c = float(lab.strip_bending_length(fabric, kwargs.get("direction", "warp")))
     n_u, n_v = lab.cantilever_elements(kwargs.get("length", 0.15), kwargs.get("width", 0.025), bending_length=c)
     return lab.cantilever(fabric, **{**kwargs, "elements": (2 * n_u, n_v)})
 

@@ -31,7 +31,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from clothjax import Drape, Fabric, lab
-from clothjax.fabric import GRAVITY, KES_B, KES_G
+from clothjax.fabric import KES_B, KES_G
 
 from . import losses
 from .targets import (KES, LAB_NUMBERS, BendingLength, DrapeCoefficient, ForceExtension, ShadowContour, ShearAngles,
@@ -222,8 +222,7 @@ class Term(eqx.Module):
         if fabric is None:
             kw["elements"] = (2 * n_u, 2 * n_v)
         else:
-            grain = lab.GRAINS.get(kw.get("direction", "warp"), 0.0)
-            c = float((lab.strip_rigidity(fabric, grain) / (fabric.density * GRAVITY)) ** (1 / 3))
+            c = float(lab.strip_bending_length(fabric, kw.get("direction", "warp")))
             kw["elements"] = (max(2 * n_u, lab.cantilever_elements(length, width, bending_length=c)[0]), n_v)
         return dataclasses.replace(self, kwargs=tuple(sorted(kw.items())))
 

@@ -58,21 +58,12 @@ def test_a_second_fit_compiles_nothing(cotton, strips):
     # The optimiser evaluates the loss in a host callback, the uncertainty and the final
     # drapes outside it; jit keys its cache on the default device, which JAX sets inside
     # callbacks, so without care every program compiled twice (seconds each)
-    from jax import monitoring
+    from conftest import compilations
 
     pts = scan(strips["warp"])
     fitting.fit("cantilever", pts, fabric=cotton.replace(bend=cotton.bend * 2), free=("bend",))
-    compiled = []
-
-    def listen(event, seconds, **_):
-        if event == "/jax/core/compile/backend_compile_duration":
-            compiled.append(seconds)
-
-    monitoring.register_event_duration_secs_listener(listen)
-    try:
+    with compilations() as compiled:
         result = fitting.fit("cantilever", pts, fabric=cotton.replace(bend=cotton.bend / 2), free=("bend",))
-    finally:
-        monitoring.unregister_event_duration_listener(listen)
     assert result.converged and np.isfinite(result.stderr["bend"]).all()
     assert sum(compiled) < 0.5, f"{len(compiled)} compilations took {sum(compiled):.1f} s"
 

@@ -94,7 +94,7 @@ def _rss_mb() -> float:
 
 def test_thirty_fits_of_different_strips_reuse_their_programs_and_memory_stays_bounded(cotton):
     # coarse strips (8 × 2 elements) keep this quick; the compiled programs are the same kind
-    from jax import monitoring
+    from conftest import compilations
 
     lengths = np.linspace(0.04, 0.12, 30)
     density, bend = float(cotton.density), float(cotton.bend[0])
@@ -110,17 +110,8 @@ def test_thirty_fits_of_different_strips_reuse_their_programs_and_memory_stays_b
     one(lengths[0])
     gc.collect()
     maps0, rss0, programs = _mappings(), _rss_mb(), _evaluate_term.n_programs
-    compiled = []
-
-    def listen(event, seconds, **_):
-        if event == "/jax/core/compile/backend_compile_duration":
-            compiled.append(seconds)
-
-    monitoring.register_event_duration_secs_listener(listen)
-    try:
+    with compilations() as compiled:
         results = [one(length) for length in lengths[1:]]
-    finally:
-        monitoring.unregister_event_duration_listener(listen)
     gc.collect()
     assert _evaluate_term.n_programs == programs
     assert sum(compiled) < 1.0, f"{len(compiled)} compilations took {sum(compiled):.1f} s"
