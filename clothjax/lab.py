@@ -49,7 +49,8 @@ topology, and so one compiled solver and fit."""
 
 CANTILEVER_PER_BENDING_LENGTH = 16
 """Elements per bending length c = (B / ρ g)^⅓ along a strip, where the fabric is known
-(`cantilever_elements(bending_length=...)`; the fits use the start fabric's). A strip
+(`cantilever_elements(bending_length=...)`; the fits use the fitted fabric's when they
+refine a strip). A strip
 much longer than c bends in a boundary layer of about c at the clamp, which 32 elements
 over the whole strip do not resolve: on a 15 cm cotton strip (7.5 c) they put the B fitted
 to the exact elastica 7 % off, 64 elements 2 %, 128 elements 0.5 %."""

@@ -764,16 +764,22 @@ def fit_joint(
         fitted_now = params.fabric(jnp.asarray(x))
         refolded = Problem(params, tuple(refold(t, fitted_now) for t in best[1].terms), scale=best[1].scale)
         best, formed_at = optimise(refolded.around(x, FOLD_RADIUS), x), x
+    def at_optimum(best, problem):
+        """x, residuals, drapes, whether all settled, and the uncertainty (cov, sd, mesh
+        error, drapes it took) where the fit `best` on `problem` ended."""
+        x = np.asarray(problem.bounded(best.x))
+        # the residuals by the fit's compiled programs: computed eagerly from `drapes`, op
+        # by op, they cost 3 s of small compilations (the second solve of each drape, 0.06 s)
+        r = problem.evaluate(x)[0]
+        drapes = problem.drapes(jnp.asarray(x))
+        settled = all(bool(jnp.all(d.converged)) for d in drapes) and np.all(np.isfinite(r))
+        nothing = (np.full((problem.size,) * 2, np.nan), np.full(problem.size, np.nan),
+                   np.full(problem.size, np.nan), 0)
+        return x, r, drapes, settled, (_uncertainty(problem, x, r, fold_repeats, discretisation)
+                                       if settled and uncertainty else nothing)
+
     best, problem = best
-    x = np.asarray(problem.bounded(best.x))
-    # the residuals by the fit's compiled programs: computed eagerly from `drapes`, op by
-    # op, they cost 3 s of small compilations (the second solve of each drape, 0.06 s)
-    r = problem.evaluate(x)[0]
-    drapes = problem.drapes(jnp.asarray(x))
-    settled = all(bool(jnp.all(d.converged)) for d in drapes) and np.all(np.isfinite(r))
-    nothing = (np.full((problem.size,) * 2, np.nan), np.full(problem.size, np.nan), np.full(problem.size, np.nan), 0)
-    cov, sd_x, err_x, n_jac = _uncertainty(problem, x, r, fold_repeats, discretisation) if settled and uncertainty \
-        else nothing
+    x, r, drapes, settled, (cov, sd_x, err_x, n_jac) = at_optimum(best, problem)
     # Where the mesh errs by more than the tolerance, fit again on finer meshes (sized for
     # the fitted fabric, so the mesh never depends on the start) from where this fit ended
     for _ in range(MAX_REFINEMENTS if discretisation and uncertainty else 0):
@@ -783,13 +789,9 @@ def fit_joint(
         if not (refinable and settled and np.max(np.abs(np.nan_to_num(err_x))) > DISCRETISATION_TOLERANCE):
             break
         best, problem = optimise(Problem(params, terms, scale=problem.scale).around(x, RESTART_RADIUS), x)
-        x = np.asarray(problem.bounded(best.x))
-        r = problem.evaluate(x)[0]
-        drapes = problem.drapes(jnp.asarray(x))
-        settled = all(bool(jnp.all(d.converged)) for d in drapes) and np.all(np.isfinite(r))
-        n_refit = n_jac
-        cov, sd_x, err_x, n_jac = _uncertainty(problem, x, r, fold_repeats, discretisation) if settled else nothing
-        n_jac += n_refit
+        n_before = n_jac
+        x, r, drapes, settled, (cov, sd_x, err_x, n_jac) = at_optimum(best, problem)
+        n_jac += n_before
     status = int(best.status)
     grad_inf = float(np.max(np.abs(np.asarray(best.jac)))) if best.jac is not None else np.inf
     # BFGS's line search fails where the loss is flat to round-off (or to the kinks of a

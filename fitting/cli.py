@@ -197,7 +197,7 @@ def _lab_numbers(args):
     """The lab numbers given on the command line as a `fitting` target (or None); flags that
     do not belong to the scene are refused."""
     from .targets import KES, BendingLength, DrapeCoefficient
-    from .terms import STRIP_LENGTH
+    from .terms import check_overhangs
 
     given = {"cantilever": args.bending_length is not None, "cusick": args.dc is not None or args.nodes is not None,
              "kes": args.kes_b is not None or args.kes_g is not None}
@@ -207,10 +207,7 @@ def _lab_numbers(args):
             raise UsageError(f"{flags[scene]} are for the {scene} scene, not {args.scene}")
     if args.scene == "cantilever" and given["cantilever"]:  # its strips' overhangs and grains are its own
         target = BendingLength.of(args.bending_length, sd=args.bending_length_sd)
-        for grain, c in target.grains():
-            if 2 * c >= STRIP_LENGTH:
-                raise UsageError(f"--bending-length ({grain}) {c:g} m needs an overhang of {2 * c:g} m, longer "
-                                 f"than the {STRIP_LENGTH:g} m strip: bending lengths are in metres")
+        check_overhangs(target)  # before any work is announced
         return target
     if args.scene == "cusick" and given["cusick"]:
         if args.dc is None:

@@ -296,6 +296,14 @@ STRIP_LENGTH = 0.20
 bending lengths, cannot be longer."""
 
 
+def check_overhangs(target: BendingLength, strip: float = STRIP_LENGTH) -> None:
+    """Raise ValueError if a bending length needs an overhang (2 c) as long as the strip."""
+    for direction, c in target.grains():
+        if 2 * c >= strip:
+            raise ValueError(f"bending length ({direction}) {c:g} m needs an overhang of {2 * c:g} m, longer "
+                             f"than the {strip:g} m strip: bending lengths are in metres")
+
+
 def _lab_number_terms(scene, target, kwargs: dict, start: Fabric) -> tuple[Term, ...]:
     """Terms for a `BendingLength` (cantilever), `KES` ("kes") or `DrapeCoefficient` (cusick)."""
     wanted = {BendingLength: "cantilever", KES: "kes", DrapeCoefficient: "cusick"}[type(target)]
@@ -308,11 +316,9 @@ def _lab_number_terms(scene, target, kwargs: dict, start: Fabric) -> tuple[Term,
         for key in ("length", "direction"):
             if key in kwargs:
                 raise ValueError(f"a bending length sets the strip's {key} itself (overhang = 2 c, per grain)")
+        check_overhangs(target, strip)
         terms = []
         for direction, c in target.grains():
-            if 2 * c >= strip:
-                raise ValueError(f"bending length ({direction}) {c:g} m needs an overhang of {2 * c:g} m, longer "
-                                 f"than the {strip:g} m strip: check its units (m) or give strip_length=")
             items = tuple(sorted(_strip_kwargs(start, {**kwargs, "length": 2 * c, "direction": direction}).items()))
             terms.append(Term("cantilever", items, "length", jnp.asarray([c]), jnp.asarray(target.sd)))
         return tuple(terms)
