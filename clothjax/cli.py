@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from .errors import error_message  # noqa: F401  (for subcommands)
+
 DEFAULT_FABRIC = "cotton"
 
 
@@ -117,9 +119,65 @@ def _parser() -> argparse.ArgumentParser:
     drape.set_defaults(handler=_cmd_drape)
 
     sub.add_parser("fabrics", help="list the built-in fabrics").set_defaults(handler=_cmd_fabrics)
+
+    sweep = sub.add_parser("sweep", help="drape a grid of fabrics or specimens on all cores into one resumable file")
+    sweep.add_argument("path", help="the sweep's spec (.toml); with --export, a results file (.h5)")
+    sweep.add_argument("--out", help="results file (.h5; rerunning resumes it); with --export, the CSV "
+                                     "(default: the results file's name with .csv)")
+    add_engine_arguments(sweep)
+    sweep.add_argument("--retry-failed", action="store_true", help="also rerun the tasks recorded as failed")
+    sweep.add_argument("--export", choices=["csv"], help="write a results file's tasks as CSV instead of running")
+    sweep.set_defaults(handler=_cmd_sweep)
     for entry in sorted(entry_points(group=COMMANDS), key=lambda e: e.name):
         entry.load()(sub)
     return p
+
+
+def add_engine_arguments(p: argparse.ArgumentParser) -> None:
+    """Where many independent tasks run (sweeps, batch fits)."""
+    p.add_argument("--engine", choices=["local", "dask"], default="local",
+                   help="local: worker processes on this machine (default); dask: a dask.distributed cluster")
+    p.add_argument("--workers", type=int, help="worker processes (default: one per core; local 0: this process)")
+    p.add_argument("--scheduler", help="dask: the scheduler's address (default: start a local cluster on loopback)")
+
+
+def engine_from_args(args):
+    from .sweep import engine
+
+    if args.workers is not None and args.workers < (1 if args.engine == "dask" else 0):
+        raise UsageError(f"--workers must be {'at least 1' if args.engine == 'dask' else '0 or more'}, got {args.workers}")
+    if args.scheduler and args.engine != "dask":
+        raise UsageError("--scheduler needs --engine dask")
+    return engine(args.engine, workers=args.workers, scheduler=args.scheduler)
+
+
+def _cmd_sweep(args):
+    from . import sweep
+
+    if args.export:
+        path = Path(args.path)
+        if not path.is_file():
+            raise UsageError(f"results file {path} not found")
+        if args.out and not Path(args.out).parent.is_dir():
+            raise UsageError(f"output folder {Path(args.out).parent} does not exist")
+        written = sweep.export_csv(path, args.out)
+        print(f"wrote {written}")
+        return 0
+    if not args.out:
+        raise UsageError("sweep needs --out RESULTS.h5")
+    out = Path(args.out)
+    if out.suffix.lower() != ".h5":
+        raise UsageError(f"--out must be an .h5 file, got {out}")
+    engine = engine_from_args(args)
+    spec = sweep.load(args.path)
+    resuming = out.exists()
+    print(f"clothjax: sweep of {len(spec)} {spec.scene} tasks over {', '.join(spec.names) or 'nothing'} "
+          f"({engine.describe()}){'; resuming ' + str(out) if resuming else ''}", file=sys.stderr)
+    summary = sweep.run_sweep(spec, out, engine, retry_failed=args.retry_failed)
+    failed = f", {summary['failed']} failed (see {out}:/error)" if summary["failed"] else ""
+    print(f"sweep: {summary['done']} of {summary['tasks']} tasks done{failed}; ran {summary['ran']} in "
+          f"{summary['seconds']:.1f} s; wrote {out}")
+    return 0
 
 
 class Progress:
@@ -237,17 +295,6 @@ def _cmd_fabrics(args):
     for name, fabric in named_fabrics().items():
         c = fabric.bending_length.tolist()
         print(f"{name:8s} {describe(fabric)}; bending length {100 * c[0]:.2f}/{100 * c[1]:.2f} cm")
-
-
-def error_message(exc: BaseException) -> str:
-    """One line saying what went wrong, from an exception of the library or of JAX."""
-    text = str(exc)
-    for line in text.splitlines():
-        line = line.strip()
-        if line.startswith(("settle ", "simulate ", "equinox.EquinoxRuntimeError: ")):
-            return line.removeprefix("equinox.EquinoxRuntimeError: ")
-    first = next((line.strip() for line in text.splitlines() if line.strip()), type(exc).__name__)
-    return first
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,15 +12,19 @@ import sys
 import time
 from pathlib import Path
 
-from clothjax.cli import (SCENES, UsageError, add_fabric_arguments, add_geometry_arguments, describe,
-                          fabric_from_args, floats, number, scene_arguments)
+from clothjax.cli import (SCENES, UsageError, add_engine_arguments, add_fabric_arguments, add_geometry_arguments,
+                          describe, engine_from_args, fabric_from_args, floats, number, scene_arguments)
 
 
 def register(sub) -> None:
     """Add `fit` and `demo` to the `clothjax` command's subparsers."""
     fit = sub.add_parser("fit", help="calibrate a fabric to a measured drape (writes .h5 + .png report)")
-    fit.add_argument("scene", choices=SCENES + ("kes",),
+    fit.add_argument("scene", choices=SCENES + ("kes",), nargs="?",
                      help="the test; kes: Kawabata readings compared with the fabric itself (--kes-b, --kes-g)")
+    fit.add_argument("--batch", metavar="MEASUREMENTS.csv",
+                     help="fit many fabrics: one row per fabric, columns scene and this command's options "
+                          "(target, free, bending_length, dc, density, ...); in parallel (--engine, --workers), "
+                          "resumable, into --out with a summary CSV beside it")
     fit.add_argument("--target",
                      help="measurement: scan (.ply .obj .stl .xyz .csv .h5, m; of a pulled specimen with "
                           "--extension) or Cusick shadow (radii .csv/.h5, or an image with --pixel-size)")
@@ -56,6 +60,7 @@ def register(sub) -> None:
     fit.add_argument("--resume", action="store_true", help="continue an interrupted fit from its checkpoint")
     fit.set_defaults(handler=_cmd_fit)
 
+    add_engine_arguments(fit)
     demo = sub.add_parser("demo", help="the main job on a built-in default: calibrate the example fabric")
     demo.add_argument("--out-dir", default="clothjax-demo", help="folder for the results")
     demo.set_defaults(handler=_cmd_demo)
@@ -141,12 +146,24 @@ def _finish_fit(result, out: Path, report: Path, checkpoint: Path) -> int:
 
 
 def _cmd_fit(args) -> int:
+    if args.batch:
+        return _cmd_fit_batch(args)
+    if args.scene is None:
+        raise UsageError("fit needs the test (cantilever, cusick, tensile, bias or kes), or --batch MEASUREMENTS.csv")
+    out = Path(args.out)
+    _fit_outputs(out)
+    measurements, fabric = fit_request(args)
+    return _run_fit(measurements, fabric, args.free, out, resume=args.resume,
+                    starts=args.starts, maxiter=args.maxiter)
+
+
+def fit_request(args) -> tuple[list, object]:
+    """The (measurements, start fabric) a parsed `clothjax fit` command asks for, checked
+    (`UsageError`, `ValueError`) before any work. One source for single and batch fits."""
     from . import check_units, load_target, parameters
     from .targets import read_readings
     from .terms import _scene_scale
 
-    out = Path(args.out)
-    _fit_outputs(out)
     parameters.check_free(args.free)
     pull = args.scene in ("tensile", "bias")
     if not pull and (args.force_extension or args.shear_angles or args.extension is not None):
@@ -189,8 +206,7 @@ def _cmd_fit(args) -> int:
     if args.shear_angles:
         measurements.append((args.scene, read_readings(args.shear_angles, "angle"),
                              {**geometry, "noise": args.angle_noise}))
-    return _run_fit(measurements, fabric_from_args(args), args.free, out, resume=args.resume,
-                    starts=args.starts, maxiter=args.maxiter)
+    return measurements, fabric_from_args(args)
 
 
 def _lab_numbers(args):
@@ -242,3 +258,27 @@ def _cmd_demo(args) -> int:
     print(f"(the example was simulated with stretch {s[0]:g}/{s[1]:g} N/m, shear {float(truth.shear):g} N/m, "
           f"bend {b[0]:.3g}/{b[1]:.3g} N·m)")
     return code
+
+
+def _cmd_fit_batch(args) -> int:
+    from clothjax import sweep
+
+    from .batch import batch_spec
+
+    if args.scene is not None:
+        raise UsageError("--batch takes each fabric's test from its row's scene column, not from the command")
+    out = Path(args.out)
+    if out.suffix.lower() != ".h5":
+        raise UsageError(f"--out must be an .h5 file, got {out}")
+    if not out.parent.is_dir():
+        raise UsageError(f"output folder {out.parent} does not exist")
+    engine = engine_from_args(args)
+    spec = batch_spec(args.batch)
+    print(f"clothjax: batch of {len(spec)} fits from {args.batch} ({engine.describe()})"
+          f"{'; resuming ' + str(out) if out.exists() else ''}", file=sys.stderr)
+    summary = sweep.run_sweep(spec, out, engine, retry_failed=False)
+    table = sweep.export_csv(out)
+    failed = f", {summary['failed']} failed (see {table})" if summary["failed"] else ""
+    print(f"fit: {summary['done']} of {summary['tasks']} fits done{failed}; ran {summary['ran']} in "
+          f"{summary['seconds']:.1f} s; wrote {out} and {table}")
+    return 0
