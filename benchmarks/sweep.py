@@ -40,6 +40,7 @@ import numpy as np
 
 
 def grid_spec(folder: Path, tasks: int, resolution: float | None) -> Path:
+    """A bending length × density grid of about `tasks` Cusick drapes (the next whole grid)."""
     n_c = math.ceil(math.sqrt(tasks))
     n_rho = math.ceil(tasks / n_c)
     fixed = "" if resolution is None else f"resolution = {resolution}\n"
@@ -125,9 +126,10 @@ def kill(args, folder: Path) -> dict:
         events.append({"done_before": before, "done_at_kill": after, "killed_while_running": alive})
     proc = subprocess.run(command(spec, out), capture_output=True, text=True)
     ran = int(proc.stdout.split(" ran ")[1].split()[0]) if " ran " in proc.stdout else None
-    final_before = events[-1]["done_at_kill"]
-    return {"bench": "sweep_kill", "tasks": args.tasks, "kills": events, "final_run_ran": ran,
-            "final_run_expected": args.tasks - final_before, "identical": equal(folder / "ref.h5", out),
+    n = len(store.status(out))
+    # a task recorded done is never run again: the last run runs exactly the others
+    return {"bench": "sweep_kill", "tasks": n, "kills": events, "final_run_ran": ran,
+            "final_run_expected": n - events[-1]["done_at_kill"], "identical": equal(folder / "ref.h5", out),
             "reference_s": round(reference, 1)}
 
 
@@ -135,8 +137,10 @@ def engines(args, folder: Path) -> dict:
     spec = grid_spec(folder, args.tasks, args.resolution)
     local = run(spec, folder / "local.h5", "--engine", "local")
     dask = run(spec, folder / "dask.h5", "--engine", "dask")
+    median = {k: round(float(np.nanmedian(results(folder / f"{k}.h5")["time_s"])), 3) for k in ("local", "dask")}
     return {"bench": "sweep_engines", "tasks": args.tasks, "local_s": round(local, 1), "dask_s": round(dask, 1),
-            "dask_over_local": round(dask / local, 3), "identical": equal(folder / "local.h5", folder / "dask.h5")}
+            "dask_over_local": round(dask / local, 3), "median_task_s": median,
+            "identical": equal(folder / "local.h5", folder / "dask.h5")}
 
 
 def main():

@@ -151,10 +151,17 @@ def test_interrupted_sweep_resumes_to_the_same_results(strips, tmp_path):
     assert again["ran"] == 0
 
 
-def test_a_changed_spec_is_refused(strips):
+def test_a_changed_spec_is_refused(strips, tmp_path):
     changed = {**STRIPS, "axes": {**STRIPS["axes"], "length": [0.04, 0.05, 0.07]}}
     with pytest.raises(sweep.SpecError, match="different spec"):
         sweep.run_sweep(sweep.parse(changed), strips[0], sweep.LocalEngine(0), progress=False)
+    # a journal left without its results file is never mixed into a new one
+    orphan = tmp_path / "gone.h5"
+    store.write_journal(orphan, {"index": 0, "status": "done", "outputs": {"chord_angle": 1.0}, "error": "",
+                                 "time_s": 1.0, "worker": "x"})
+    with pytest.raises(sweep.SpecError, match="earlier run whose gone.h5 is gone"):
+        sweep.run_sweep(sweep.parse(changed), orphan, sweep.LocalEngine(0), progress=False)
+    assert not orphan.exists()
 
 
 def test_a_failed_drape_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):

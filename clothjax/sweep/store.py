@@ -72,6 +72,9 @@ def create(path: Path, spec: Spec) -> None:
     from .. import __version__
 
     n = len(spec)
+    if _journal(path):  # its tasks may be of another spec: never mix them in
+        raise SpecError(f"{journal_folder(path)} holds finished tasks of an earlier run whose {path.name} is gone: "
+                        "delete the folder to start over")
 
     def write(tmp):
         with h5py.File(tmp, "w") as f:
