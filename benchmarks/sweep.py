@@ -4,6 +4,7 @@ JSON, one object per line.
     python benchmarks/sweep.py throughput --tasks 1000        # the 1,000-fabric Cusick sweep
     python benchmarks/sweep.py kill --tasks 48 --kills 3      # SIGKILL at 3 random points, resume
     python benchmarks/sweep.py engines --tasks 100            # local vs a local 2-worker Dask cluster
+    python benchmarks/sweep.py batch --tasks 100 --singles 3  # 100 batch fits, both engines, vs single fits
 
 Each sweep is a Cusick drape (30 cm on 18 cm, default 6 mm mesh, seed 0) over a grid of
 bending length (1–4 cm, log) × density (0.05–0.35 kg/m²), run by the `clothjax sweep`
@@ -19,6 +20,12 @@ the uninterrupted run's bit for bit, and no task recorded done is run again.
 
 `engines`: the same sweep on `--engine local` and `--engine dask` (a local cluster of one
 worker per core on loopback): both wall times and whether every result is equal.
+
+`batch`: a CSV of N fabrics (cotton-like: bending lengths 1.5–3 cm warp, 0.8× weft,
+densities 0.1–0.3 kg/m²), each row a fit of bend_warp and bend_weft to its two bending
+lengths (`clothjax fit cantilever --bending-length CW,CF`), run by `clothjax fit --batch`
+on both engines; whether every row equals between them, and for `--singles` rows the
+largest relative difference from the same fit run alone by `clothjax fit`.
 """
 
 from __future__ import annotations
@@ -143,17 +150,66 @@ def engines(args, folder: Path) -> dict:
             "identical": equal(folder / "local.h5", folder / "dask.h5")}
 
 
+def batch_csv(folder: Path, tasks: int) -> Path:
+    rng = np.random.default_rng(0)
+    c_warp = rng.uniform(0.015, 0.03, tasks)
+    rho = rng.uniform(0.1, 0.3, tasks)
+    path = folder / "lab.csv"
+    lines = ["name,scene,bending_length,free,fabric,density"]
+    lines += [f'f{i:03d},cantilever,"{c:.4f},{0.8 * c:.4f}","bend_warp,bend_weft",cotton,{r:.3f}'
+              for i, (c, r) in enumerate(zip(c_warp, rho))]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def batch(args, folder: Path) -> dict:
+    import h5py
+
+    from fitting.batch import OUTPUTS
+
+    table = batch_csv(folder, args.tasks)
+    walls, files = {}, {}
+    for engine in ("local", "dask"):
+        files[engine] = folder / f"fits-{engine}.h5"
+        t = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "clothjax.cli", "fit", "--batch", str(table), "--out",
+                               str(files[engine]), "--engine", engine], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"batch fit failed: {proc.stderr.strip().splitlines()[-1]}")
+        walls[engine] = time.perf_counter() - t
+    a, b = results(files["local"]), results(files["dask"])
+    worst = 0.0
+    rows = np.linspace(0, args.tasks - 1, args.singles).round().astype(int) if args.singles else []
+    for i in rows:
+        c = a["parameters"]["bending_length"][i]
+        out = folder / f"single-{i}.h5"
+        subprocess.run([sys.executable, "-m", "clothjax.cli", "fit", "cantilever", "--bending-length", c,
+                        "--free", "bend_warp,bend_weft", "--fabric", "cotton", "--density",
+                        str(a["parameters"]["density"][i]), "--out", str(out)], capture_output=True, check=False)
+        with h5py.File(out) as f:
+            for name in ("bend_warp_N_m", "bend_weft_N_m"):
+                worst = max(worst, abs(a["results"][name][i] / f.attrs[f"fabric/{name}"] - 1))
+            for grain in ("warp", "weft"):
+                worst = max(worst, abs(a["results"][f"bend_{grain}_N_m_stderr"][i] / f[f"stderr/bend_{grain}"][()] - 1))
+    return {"bench": "batch_fits", "tasks": args.tasks, "local_s": round(walls["local"], 1),
+            "dask_s": round(walls["dask"], 1), "done": {k: int((r["status"] == 1).sum()) for k, r in (("local", a), ("dask", b))},
+            "converged": int(a["results"]["converged"].sum()),
+            "engines_identical": all(np.array_equal(a["results"][k], b["results"][k], equal_nan=True) for k in OUTPUTS),
+            "singles": len(rows), "largest_relative_difference_from_single_fits": worst}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=["throughput", "kill", "engines"])
+    p.add_argument("what", choices=["throughput", "kill", "engines", "batch"])
     p.add_argument("--tasks", type=int, default=100)
     p.add_argument("--resolution", type=float, help="Cusick mesh spacing, m (default: the lab's 6 mm)")
     p.add_argument("--engine", choices=["local", "dask"], default="local")
     p.add_argument("--kills", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--singles", type=int, default=3, help="batch: rows also fitted alone by `clothjax fit`")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as d:
-        record = {"throughput": throughput, "kill": kill, "engines": engines}[args.what](args, Path(d))
+        record = {"throughput": throughput, "kill": kill, "engines": engines, "batch": batch}[args.what](args, Path(d))
     print(json.dumps(record), flush=True)
 
 

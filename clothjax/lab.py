@@ -715,8 +715,14 @@ def shadow_profile(drape: Drape, n_angles: int = 360) -> tuple[Float[Array, " M"
     along each ray from the axis, the outermost crossing of a projected mesh edge.
     Differentiable in the positions (a max over smooth crossings).
     """
-    xy = drape.positions[..., :2]
-    e = drape.faces[:, jnp.array([[0, 1], [1, 2], [2, 0]])].reshape(-1, 2)
+    theta = jnp.arange(n_angles) * (2 * jnp.pi / n_angles)
+    return theta, _shadow_radii(drape.positions, drape.faces, int(n_angles))
+
+
+@lru_jit  # compiled: op by op it took 0.25 s a call, a third of a coarse Cusick settle
+def _shadow_radii(positions: Float[Array, "... N 3"], faces, n_angles: int) -> Float[Array, "... M"]:
+    xy = positions[..., :2]
+    e = faces[:, jnp.array([[0, 1], [1, 2], [2, 0]])].reshape(-1, 2)
     p0, d = xy[..., e[:, 0], :], xy[..., e[:, 1], :] - xy[..., e[:, 0], :]
     theta = jnp.arange(n_angles) * (2 * jnp.pi / n_angles)
     cross = lambda a, b: a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
@@ -734,7 +740,7 @@ def shadow_profile(drape: Drape, n_angles: int = 360) -> tuple[Float[Array, " M"
         return jnp.max(jnp.where(hit, dist, 0.0), axis=-1)
 
     r = lax.map(radius, theta, batch_size=24)
-    return theta, jnp.moveaxis(r, 0, -1)
+    return jnp.moveaxis(r, 0, -1)
 
 
 def shadow_area(drape: Drape, n_angles: int = 360) -> Float[Array, ""]:

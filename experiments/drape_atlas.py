@@ -56,8 +56,9 @@ def collapse(ratio: np.ndarray, dc: np.ndarray) -> float:
 
 def analyse(r: dict) -> dict:
     done = r["status"] == 1
-    D, c, rho = (_values(r, k)[done] for k in ("specimen_diameter", "bending_length", "density"))
-    support = _values(r, "support_diameter", 0.18)[done]  # lab.cusick's default
+    D = _values(r, "specimen_diameter", 0.30)[done]  # lab.cusick's defaults
+    c, rho = (_values(r, k)[done] for k in ("bending_length", "density"))
+    support = _values(r, "support_diameter", 0.18)[done]
     dc = r["results"]["drape_coefficient"][done]
     nodes = r["results"]["node_count"][done]
     out = {"tasks": int(len(r["status"])), "done": int(done.sum()), "sizes": []}
@@ -84,12 +85,14 @@ def figure(a: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     from clothjax.drape import atomic_path
 
     arr = {k: np.asarray(v) for k, v in a["arrays"].items()}
     sizes = np.unique(arr["D"])
-    fig, axes = plt.subplots(3, len(sizes) + 0, figsize=(4.2 * len(sizes), 11), squeeze=False)
+    columns = max(len(sizes), 2)  # the bottom row has two panels
+    fig, axes = plt.subplots(3, columns, figsize=(4.2 * columns, 11), squeeze=False)
     for j, d in enumerate(sizes):
         m = arr["D"] == d
         cs, rhos = np.unique(arr["c"][m]), np.unique(arr["rho"][m])
@@ -102,6 +105,9 @@ def figure(a: dict, path: Path) -> None:
             ax = axes[i, j]
             im = ax.pcolormesh(100 * cs, rhos, grid[name], cmap=cmap, shading="nearest")
             ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(ScalarFormatter())
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.set_xticks([1, 2, 3, 4])
             ax.set_xlabel("bending length c, cm")
             ax.set_ylabel("density ρ, kg/m²")
             ax.set_title(f"{label}, {100 * d:.0f} cm specimen")
@@ -118,7 +124,10 @@ def figure(a: dict, path: Path) -> None:
         ax.set_ylabel("drape coefficient")
         ax.set_title(f"collapse on {label}: RMS {a['collapse_rms_' + key]:.3f}")
         ax.legend()
-    for j in range(2, len(sizes)):
+    for j in range(len(sizes), columns):
+        for i in (0, 1):
+            axes[i, j].axis("off")
+    for j in range(2, columns):
         axes[2, j].axis("off")
     fig.tight_layout()
     with atomic_path(path) as tmp:
