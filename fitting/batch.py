@@ -50,9 +50,11 @@ def _fit_parser():
     return p, sub.choices["fit"]
 
 
-def _fit_options() -> set[str]:
+def fit_option_defaults() -> dict:
+    """Each option a row may set (by its argparse name) and its default."""
     fit = _fit_parser()[1]
-    return {a.dest for a in fit._actions if a.option_strings} - set(NOT_IN_ROWS) - {"help"}
+    return {a.dest: a.default for a in fit._actions
+            if a.option_strings and a.dest not in NOT_IN_ROWS and a.dest != "help"}
 
 
 def row_arguments(row: dict, folder: Path) -> list[str]:
@@ -124,7 +126,7 @@ def batch_spec(path: str | Path) -> sweep.Spec:
     header = list(rows[0])
     if "scene" not in header:
         raise UsageError(f"batch file {path} needs a scene column")
-    known = _fit_options()
+    known = fit_option_defaults()
     for column in header:
         key = column.replace("-", "_")
         if key in NOT_IN_ROWS or (key not in known and key not in ("scene", "name")):

@@ -150,6 +150,8 @@ def _cmd_fit(args) -> int:
         return _cmd_fit_batch(args)
     if args.scene is None:
         raise UsageError("fit needs the test (cantilever, cusick, tensile, bias or kes), or --batch MEASUREMENTS.csv")
+    if args.engine != "local" or args.workers is not None or args.scheduler:
+        raise UsageError("--engine, --workers and --scheduler are for --batch fits")
     out = Path(args.out)
     _fit_outputs(out)
     measurements, fabric = fit_request(args)
@@ -263,10 +265,14 @@ def _cmd_demo(args) -> int:
 def _cmd_fit_batch(args) -> int:
     from clothjax import sweep
 
-    from .batch import batch_spec
+    from .batch import batch_spec, fit_option_defaults
 
     if args.scene is not None:
         raise UsageError("--batch takes each fabric's test from its row's scene column, not from the command")
+    given = [dest for dest, default in fit_option_defaults().items() if getattr(args, dest) != default]
+    if given:  # silently ignored, they would mislead
+        raise UsageError(f"with --batch the fit options come from the rows: make --{given[0].replace('_', '-')} "
+                         "a column of the CSV")
     out = Path(args.out)
     if out.suffix.lower() != ".h5":
         raise UsageError(f"--out must be an .h5 file, got {out}")

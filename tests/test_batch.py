@@ -83,3 +83,7 @@ def test_batch_and_scene_together_are_refused(tmp_path, capsys):
     assert main(["fit", "kes", "--batch", str(tmp_path / "lab.csv"), "--out", str(tmp_path / "f.h5")]) == 2
     assert main(["fit", "--out", str(tmp_path / "f.h5")]) == 2
     assert "or --batch" in capsys.readouterr().err
+    assert main(["fit", "--batch", str(tmp_path / "lab.csv"), "--free", "shear", "--out", str(tmp_path / "f.h5")]) == 2
+    assert "make --free a column of the CSV" in capsys.readouterr().err
+    assert main(["fit", "kes", "--kes-b", "0.1", "--workers", "2", "--out", str(tmp_path / "f.h5")]) == 2
+    assert "are for --batch fits" in capsys.readouterr().err
