@@ -15,7 +15,7 @@ jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 __version__ = "0.1.0"
 
-from . import garment, lab, mesh  # noqa: E402
+from . import garment, lab, mesh, sweep  # noqa: E402
 from .compiled import LRUJit, lru_jit  # noqa: E402
 from .constraints import limit_elongation  # noqa: E402
 from .contact import Capsule, Collider, Contact, GridSDF, Plane, Sphere, SupportDisc  # noqa: E402
@@ -33,5 +33,5 @@ __all__ = [
     "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "Capsule", "Cloth", "Collider", "Contact", "Drape",
     "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "Sphere", "Springs", "StretchShear", "StructuredBending",
     "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "garment", "lab", "limit_elongation", "load", "mesh",
-    "named_fabrics", "settle", "simulate", "stable_time_step", "total_energy", "vector_field",
+    "named_fabrics", "settle", "simulate", "stable_time_step", "sweep", "total_energy", "vector_field",
 ]
