@@ -151,6 +151,18 @@ def engine_from_args(args):
     return engine(args.engine, workers=args.workers, scheduler=args.scheduler)
 
 
+def results_path(text: str | None, command: str) -> Path:
+    """The --out of a run of many tasks (sweep, batch fit): an .h5 file in a folder that exists."""
+    if not text:
+        raise UsageError(f"{command} needs --out RESULTS.h5")
+    out = Path(text)
+    if out.suffix.lower() != ".h5":
+        raise UsageError(f"--out must be an .h5 file, got {out}")
+    if not out.parent.is_dir():
+        raise UsageError(f"output folder {out.parent} does not exist")
+    return out
+
+
 def _cmd_sweep(args):
     from . import sweep
 
@@ -163,11 +175,7 @@ def _cmd_sweep(args):
         written = sweep.export_csv(path, args.out)
         print(f"wrote {written}")
         return 0
-    if not args.out:
-        raise UsageError("sweep needs --out RESULTS.h5")
-    out = Path(args.out)
-    if out.suffix.lower() != ".h5":
-        raise UsageError(f"--out must be an .h5 file, got {out}")
+    out = results_path(args.out, "sweep")
     engine = engine_from_args(args)
     spec = sweep.load(args.path)
     resuming = out.exists()

@@ -188,8 +188,9 @@ def load(path: str | os.PathLike) -> Drape:
 
 
 class atomic_path:
-    """Context manager yielding a temporary path next to `path`, renamed onto it on success
-    and removed on failure."""
+    """Context manager yielding a temporary path next to `path`, flushed to disk and renamed
+    onto it on success, removed on failure: `path` is always the old file or the whole new
+    one, whenever the process is killed."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -202,6 +203,8 @@ class atomic_path:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
+            with open(self.tmp, "rb") as f:  # the data on disk before the name points at it
+                os.fsync(f.fileno())
             os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)

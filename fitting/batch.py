@@ -16,6 +16,7 @@ The rows become a sweep (`clothjax.sweep`) whose one axis is the CSV and whose t
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from pathlib import Path
 
@@ -40,6 +41,7 @@ NOT_IN_ROWS = ("batch", "out", "resume", "engine", "workers", "scheduler")
 """Options of the command, not of a fit."""
 
 
+@functools.lru_cache(maxsize=1)  # every row is parsed by it, in the check and in its task
 def _fit_parser():
     """(the `clothjax` parser with this package's subcommands, its `fit` subparser)."""
     from .cli import register

@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 
 from clothjax.cli import (SCENES, UsageError, add_engine_arguments, add_fabric_arguments, add_geometry_arguments,
-                          describe, engine_from_args, fabric_from_args, floats, number, scene_arguments)
+                          describe, engine_from_args, fabric_from_args, floats, number, results_path,
+                          scene_arguments)
 
 
 def register(sub) -> None:
@@ -273,11 +274,7 @@ def _cmd_fit_batch(args) -> int:
     if given:  # silently ignored, they would mislead
         raise UsageError(f"with --batch the fit options come from the rows: make --{given[0].replace('_', '-')} "
                          "a column of the CSV")
-    out = Path(args.out)
-    if out.suffix.lower() != ".h5":
-        raise UsageError(f"--out must be an .h5 file, got {out}")
-    if not out.parent.is_dir():
-        raise UsageError(f"output folder {out.parent} does not exist")
+    out = results_path(args.out, "fit --batch")
     engine = engine_from_args(args)
     spec = batch_spec(args.batch)
     print(f"clothjax: batch of {len(spec)} fits from {args.batch} ({engine.describe()})"

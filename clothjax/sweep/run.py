@@ -11,6 +11,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from ..drape import atomic_path
 from . import store
 from .engine import AbstractEngine, LocalEngine
 from .spec import Spec, SpecError
@@ -121,18 +122,12 @@ def export_csv(path: str | os.PathLike, csv_path: str | os.PathLike | None = Non
     headings = [f"measured_{k}" if k in r["parameters"] else k for k in scalars]
     names = ["index", *r["parameters"], *headings, "status", "error", "time_s"]
     labels = {store.PENDING: "pending", store.DONE: "done", store.FAILED: "failed"}
-    tmp = csv_path.with_name(f".{csv_path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(names)
-            for i in range(len(r["status"])):
-                done = r["status"][i] == store.DONE
-                w.writerow([i, *(v[i] for v in r["parameters"].values()),
-                            *((v[i] if done else "") for v in scalars.values()),
-                            labels[int(r["status"][i])], r["error"][i], r["time_s"][i]])
-        os.replace(tmp, csv_path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(names)
+        for i in range(len(r["status"])):
+            done = r["status"][i] == store.DONE
+            w.writerow([i, *(v[i] for v in r["parameters"].values()),
+                        *((v[i] if done else "") for v in scalars.values()),
+                        labels[int(r["status"][i])], r["error"][i], r["time_s"][i]])
     return csv_path

@@ -36,6 +36,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from ..drape import atomic_path
 from .spec import Spec, SpecError, from_json
 from .tasks import INTEGER_OUTPUTS
 
@@ -52,19 +53,6 @@ def _string_array(values) -> np.ndarray:
     return np.array([str(v) for v in values], dtype=h5py.string_dtype())
 
 
-def _replace(path: Path, write) -> None:
-    """Write the file at a temporary name with `write(tmp)`, then rename it over `path`."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def create(path: Path, spec: Spec) -> None:
     """A new results file for `spec`: every task pending."""
     import jax
@@ -76,7 +64,7 @@ def create(path: Path, spec: Spec) -> None:
         raise SpecError(f"{journal_folder(path)} holds finished tasks of an earlier run whose {path.name} is gone: "
                         "delete the folder to start over")
 
-    def write(tmp):
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs.update({
                 "format": FORMAT, "spec": spec.text, "spec_sha256": spec.sha256, "scene": spec.scene,
@@ -99,8 +87,6 @@ def create(path: Path, spec: Spec) -> None:
             f["worker"] = _string_array([""] * n)
             f.create_group("results")
             f.create_group("drapes")
-
-    _replace(path, write)
 
 
 def open_spec(path: Path) -> Spec:
@@ -128,14 +114,9 @@ def write_journal(path: Path, result: dict) -> None:
     folder.mkdir(exist_ok=True)
     i = result["index"]
     arrays = {f"out:{k}": np.asarray(v) for k, v in result["outputs"].items()}
-    target = folder / f"task-{i:08d}.npz"
-    tmp = folder / f".task-{i:08d}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as f:
+    with atomic_path(folder / f"task-{i:08d}.npz") as tmp, open(tmp, "wb") as f:
         np.savez(f, index=i, status=STATUS[result["status"]], error=result["error"], time_s=result["time_s"],
                  worker=result["worker"], **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, target)
 
 
 def _journal(path: Path) -> list[Path]:
@@ -169,7 +150,7 @@ def merge(path: Path) -> int:
     if not files:
         return 0
 
-    def write(tmp):
+    with atomic_path(path) as tmp:
         shutil.copyfile(path, tmp)
         with h5py.File(tmp, "r+") as f:
             for p in files:
@@ -182,8 +163,6 @@ def merge(path: Path) -> int:
                     for key in r.files:
                         if key.startswith("out:"):
                             _store_output(f, key[4:], i, r[key])
-
-    _replace(path, write)
     for p in files:  # merged: a kill before this line only merges them again (same rows)
         p.unlink()
     try:

@@ -77,6 +77,11 @@ def _scene_function(scene: str):
     return fn
 
 
+LAB_MEASURES = ("drape_coefficient", "node_count", "shadow_area", "chord_angle", "tip_drop", "bending_length",
+                "standard_bending_length")
+"""Outputs that are the `lab` function of the same name applied to the drape."""
+
+
 def _outputs(drape, names) -> dict:
     from .. import lab
 
@@ -90,11 +95,9 @@ def _outputs(drape, names) -> dict:
             out[name] = int(drape.steps)
         elif name == "shadow_profile":
             out[name] = np.asarray(lab.shadow_profile(drape)[1])
-        elif name == "node_count":
-            out[name] = lab.node_count(drape)
-        elif hasattr(lab, name) and name in ("drape_coefficient", "shadow_area", "chord_angle", "tip_drop",
-                                            "bending_length", "standard_bending_length"):
-            out[name] = float(getattr(lab, name)(drape))
+        elif name in LAB_MEASURES:
+            value = getattr(lab, name)(drape)  # node_count is an int already; the others 0-d arrays
+            out[name] = value if isinstance(value, int) else float(value)
         else:
             measures = drape.measures() if measures is None else measures
             if name not in measures:
