@@ -120,6 +120,19 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("fabrics", help="list the built-in fabrics").set_defaults(handler=_cmd_fabrics)
 
+    garment = sub.add_parser("garment", help="sew a garment from its sewing pattern onto a body and drape it")
+    garment.add_argument("pattern", help="a shipped garment (skirt, shirt, dress) or a GarmentCode "
+                                         "specification (.json)")
+    garment.add_argument("--out", required=True, help="output folder: <name>.h5, <name>.obj and <name>.png are written there")
+    garment.add_argument("--body", help="body mesh (any format trimesh reads; default: the built-in mannequin)")
+    garment.add_argument("--body-units", choices=["m", "cm", "mm"], default="m", help="the body file's length unit")
+    garment.add_argument("--body-up", choices=["y", "z"], default="y",
+                         help="the body file's up axis (default y, as GarmentCode's bodies)")
+    add_fabric_arguments(garment)
+    garment.add_argument("--resolution", type=number, default=0.01, help="particle spacing, m (default 0.01)")
+    garment.add_argument("--max-steps", type=int, default=3000, help="Newton steps at most (default 3000)")
+    garment.set_defaults(handler=_cmd_garment)
+
     sweep = sub.add_parser("sweep", help="drape a grid of fabrics or specimens on all cores into one resumable file")
     sweep.add_argument("path", help="the sweep's spec (.toml); with --export, a results file (.h5)")
     sweep.add_argument("--out", help="results file (.h5; rerunning resumes it); with --export, the CSV "
@@ -289,6 +302,45 @@ def _cmd_drape(args):
     drape = _drape(args.scene, fabric, args, args.scene)
     drape.save(out)
     print(f"{args.scene}: {_report(drape)}; wrote {out}")
+
+
+GARMENT_RESOLUTION = (0.003, 0.1)
+"""Particle spacings the garment command accepts, m (finer is 10⁵+ particles; coarser cannot
+follow a dart or a neckline)."""
+
+
+def _cmd_garment(args):
+    from . import garment
+
+    out = Path(args.out)
+    if not out.is_dir():
+        raise UsageError(f"output folder {out} does not exist")
+    lo, hi = GARMENT_RESOLUTION
+    if not lo <= args.resolution <= hi:
+        raise UsageError(f"--resolution must be {lo}–{hi} m, got {args.resolution}")
+    if args.max_steps < 1:
+        raise UsageError(f"--max-steps must be at least 1, got {args.max_steps}")
+    if args.pattern in garment.SHIPPED:
+        pattern = garment.shipped(args.pattern)
+    elif Path(args.pattern).suffix.lower() == ".json":
+        pattern = garment.read_garmentcode(args.pattern)
+    else:
+        raise UsageError(f"pattern must be one of {', '.join(garment.SHIPPED)} or a GarmentCode .json file, "
+                         f"got {args.pattern!r}")
+    body = None if args.body is None else garment.load_body(args.body, units=args.body_units, up=args.body_up)
+    fabric = fabric_from_args(args)
+    print(f"clothjax: sewing {pattern.name} ({len(pattern.panels)} panels, {len(pattern.stitches)} stitches) "
+          f"at {100 * args.resolution:g} cm onto {'the mannequin' if body is None else args.body} in "
+          f"{describe(fabric)}", file=sys.stderr)
+    progress = Progress(pattern.name)
+    sewn = garment.sew(pattern, fabric, body=body, resolution=args.resolution, max_steps=args.max_steps,
+                       progress=progress)
+    progress.done(sewn)
+    paths = sewn.save(out)
+    r = sewn.report()
+    print(f"{pattern.name}: {r['particles']} particles, {r['newton_steps']} Newton steps in {r['seconds']:.0f} s; "
+          f"largest seam gap {1e3 * r['largest_seam_gap_m']:.1f} mm; {100 * r['inside_2mm_fraction']:.2f} % of "
+          f"particles more than 2 mm inside the body; wrote {', '.join(str(p) for p in paths)}")
 
 
 def describe(fabric) -> str:

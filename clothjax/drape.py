@@ -198,6 +198,9 @@ class atomic_path:
     def __enter__(self) -> Path:
         fd, name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=self.path.suffix, dir=self.path.parent)
         os.close(fd)
+        mask = os.umask(0)  # mkstemp's file is private (0600); the result gets an ordinary file's mode
+        os.umask(mask)
+        os.chmod(name, 0o666 & ~mask)
         self.tmp = Path(name)
         return self.tmp
 

@@ -109,3 +109,64 @@ def render(drape, path: str | Path) -> None:
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     fig.savefig(path, format="png")
     plt.close(fig)
+
+
+def _shaded(x: np.ndarray, faces: np.ndarray, rgb: np.ndarray, light=(0.3, -0.8, 0.5)) -> np.ndarray:
+    """(F, 3) face colours: `rgb` (F, 3) lit by a headlight-like lamp (two-sided Lambert)."""
+    n = np.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    light = np.asarray(light) / np.linalg.norm(light)
+    return np.clip(rgb * (0.35 + 0.65 * np.abs(n @ light))[:, None], 0.0, 1.0)
+
+
+def _vertex_normals(x: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) unit vertex normals, area-weighted, outward for an outward-wound mesh."""
+    n = np.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]])
+    out = np.zeros_like(x)
+    for k in range(3):
+        np.add.at(out, faces[:, k], n)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
+
+def render_garment(garment, path: str | Path) -> None:
+    """Write a PNG of a sewn garment on its body: front, side and back views, the panels
+    in different colours, the body grey (`garment.SewnGarment`)."""
+    from matplotlib import colormaps
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    x, faces = np.asarray(garment.positions), np.asarray(garment.mesh.cloth.faces)
+    bx, bf = np.asarray(garment.body_vertices), np.asarray(garment.body_faces)
+    # The cloth lies within millimetres of the skin, where the painter's ordering of the
+    # triangles cannot tell which is in front: draw the skin 6 mm inside.
+    bx = bx - 6e-3 * _vertex_normals(bx, bf)
+    panel = np.asarray(garment.mesh.panel)[faces[:, 0]]
+    palette = colormaps["tab10"]
+    cloth_rgb = np.array([palette(p % 10)[:3] for p in panel]).reshape(-1, 3)
+    body_rgb = np.full((len(bf), 3), 0.78)
+    points = np.concatenate([bx, x])
+    tris = np.concatenate([bf, faces + len(bx)])
+    # the body only from a little above to a little below the garment
+    z = bx[bf].mean(1)[:, 2]
+    near = (z >= x[:, 2].min() - 0.15) & (z <= x[:, 2].max() + 0.1)
+    keep = np.concatenate([near, np.ones(len(faces), bool)])
+    plt, fig = _figure(12, 5.2)
+    report = garment.report()
+    for k, (azim, title) in enumerate(((-90, "front"), (0, "side (wearer's left)"), (90, "back"))):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        rgb = np.concatenate([body_rgb, cloth_rgb])
+        colours = _shaded(points, tris, rgb, light=(np.cos(np.radians(azim)) * 0.6, np.sin(np.radians(azim)) * 0.6, 0.5))
+        ax.add_collection3d(Poly3DCollection(points[tris[keep]], facecolors=colours[keep], edgecolors="none"))
+        span = np.ptp(x, axis=0).max() / 2 + 0.05
+        centre = (x.max(0) + x.min(0)) / 2
+        for set_lim, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
+            set_lim(c - span, c + span)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=8, azim=azim)
+        ax.set_axis_off()
+        ax.set_title(title, fontsize=9)
+    fig.suptitle(f"{garment.name}: {report['particles']} particles, largest seam gap "
+                 f"{1e3 * report['largest_seam_gap_m']:.1f} mm, {report['newton_steps']} Newton steps", fontsize=10)
+    fig.text(0.5, 0.01, _fabric_line(garment), ha="center", fontsize=7)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.95))
+    fig.savefig(path, format="png")
+    plt.close(fig)

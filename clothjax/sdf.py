@@ -137,3 +137,64 @@ def signed_distance_grid(vertices: np.ndarray, faces: np.ndarray, spacing: float
     distance = distance.reshape(n)
     inside = inside_by_ray_parity(vertices, faces, *axes)
     return lo, np.where(inside, -distance, distance)
+
+
+# The six tetrahedra of Kuhn's split of a cube (corner c = i + 2j + 4k): one per order in
+# which the path from corner 0 to corner 7 takes the three axes. Neighbouring cubes split
+# their shared faces alike, so the surface is closed.
+_KUHN = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]])
+
+
+def isosurface(values: np.ndarray, origin: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """The zero set of a signed distance sampled on a grid (negative inside), as a closed
+    triangle mesh: (vertices (V, 3) m, faces (F, 3), outward by the right-hand rule).
+
+    Marching tetrahedra (Kuhn's six per cell): no ambiguous cases, so the surface is
+    watertight wherever the zero set stays inside the grid; vertices shared by
+    neighbouring cells are one vertex."""
+    v = np.asarray(values, dtype=np.float64)
+    n = np.array(v.shape)
+    inside = v < 0
+    cell = np.stack(np.meshgrid(*[np.arange(k - 1) for k in n], indexing="ij"), -1).reshape(-1, 3)
+    corners = cell[:, None, :] + np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)])  # (C, 8, 3)
+    flat = np.ravel_multi_index(tuple(corners.transpose(2, 0, 1)), n)  # (C, 8) grid indices
+    mixed = inside.reshape(-1)[flat].any(1) & ~inside.reshape(-1)[flat].all(1)
+    tets = flat[mixed][:, _KUHN].reshape(-1, 4)  # (T, 4) grid indices
+    s = inside.reshape(-1)[tets]
+    count = s.sum(1)
+    tets, s, count = tets[(count > 0) & (count < 4)], s[(count > 0) & (count < 4)], count[(count > 0) & (count < 4)]
+    # put the inside corners first: order by (inside desc), stable
+    order = np.argsort(~s, axis=1, kind="stable")
+    t = np.take_along_axis(tets, order, 1)
+
+    faces = []
+    # one inside corner: a triangle on its three edges; three inside: on the outside corner's
+    one = count == 1
+    faces.append(np.stack([np.stack([t[one, 0], t[one, k]], 1) for k in (1, 2, 3)], 1))
+    three = count == 3
+    faces.append(np.stack([np.stack([t[three, k], t[three, 3]], 1) for k in (0, 1, 2)], 1))
+    # two inside corners (0, 1), two outside (2, 3): a quad 0–2, 0–3, 1–3, 1–2 split in two
+    two = count == 2
+    quad = np.stack([np.stack([t[two, a], t[two, b]], 1) for a, b in ((0, 2), (0, 3), (1, 3), (1, 2))], 1)
+    faces.append(quad[:, [0, 1, 2]])
+    faces.append(quad[:, [0, 2, 3]])
+    tri_edges = np.concatenate(faces)  # (F, 3, 2): each face vertex on a grid edge (inside, outside)
+    # one vertex per grid edge
+    keys = tri_edges[..., 0].astype(np.int64) * v.size + tri_edges[..., 1]
+    unique, index = np.unique(keys.reshape(-1), return_inverse=True)
+    a, b = unique // v.size, unique % v.size
+    va, vb = v.reshape(-1)[a], v.reshape(-1)[b]
+    # va < 0 ≤ vb: the zero crossing on the edge, kept off the grid points so that no
+    # triangle collapses (a zero-area face would be dropped by mesh tools, opening a hole)
+    w = np.clip(va / (va - vb), 1e-3, 1 - 1e-3)
+    pa = np.stack(np.unravel_index(a, n), 1).astype(np.float64)
+    pb = np.stack(np.unravel_index(b, n), 1).astype(np.float64)
+    vertices = np.asarray(origin, dtype=np.float64) + spacing * (pa + w[:, None] * (pb - pa))
+    f = index.reshape(-1, 3)
+    # orient outward: the normal along the edges' inside → outside direction
+    p = vertices[f]
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    outward = (pb - pa)[index.reshape(-1, 3)[:, 0]]
+    flip = np.einsum("ij,ij->i", normal, outward) < 0
+    f[flip] = f[flip][:, ::-1]
+    return vertices, f

@@ -105,10 +105,12 @@ def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcin
     return lax.while_loop(cond, body, state)[0]
 
 
-def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_growth: int = 4):
+def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_growth: int = 4,
+                 longest: Array | float = jnp.inf):
     """Step length t along dq: backtrack to Armijo's condition from t = 1, or, when the
     full step is accepted at once, keep doubling it while the energy falls (the tangent
-    stiffness overestimates the stiffness of cloth that is about to fold)."""
+    stiffness overestimates the stiffness of cloth that is about to fold), up to 2^max_growth
+    and to no more than t = `longest`."""
     tiny = lambda t: jnp.abs(t * slope) <= 1e-12 * (jnp.abs(e) + 1e-300)
 
     def back_cond(c):
@@ -123,14 +125,14 @@ def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_g
 
     def grow_cond(c):
         t, e_t, e_next, k = c
-        return (e_next < e_t) & (k < max_growth)
+        return (e_next < e_t) & (k < max_growth) & (2.0 * t <= longest)
 
     def grow_body(c):
         t, _, e_next, k = c
         return 2.0 * t, e_next, energy(path(4.0 * t)), k + 1
 
     t, e_t, _, _ = lax.cond(
-        (k == 0) & (e_t < e) & ~tiny(1.0),  # below round-off, a longer step is noise
+        (k == 0) & (e_t < e) & ~tiny(1.0) & (2.0 <= longest),  # below round-off, a longer step is noise
         lambda: lax.while_loop(grow_cond, grow_body, (t, e_t, energy(path(2.0 * t)), jnp.asarray(0))),
         lambda: (t, e_t, e_t, jnp.asarray(0)),
     )
@@ -138,7 +140,7 @@ def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_g
 
 
 def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float, max_steps: int,
-              progress: Callable | None, cg_steps: int = 8, reuse: int = 2):
+              progress: Callable | None, cg_steps: int = 8, reuse: int = 2, max_move: float | None = None):
     """Minimise the potential energy over the free particles.
 
     Outer iterations factorise the tangent stiffness + μM; inner iterations reuse that
@@ -172,10 +174,21 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             hvp = lambda d: jax.jvp(grad, (q,), (d,))[1] + mu * mdiag * d
             dq = _pcg(hvp, precondition, -g, cg_steps)
             dq = jnp.where(jnp.all(jnp.isfinite(dq)), dq, 0.0)
+            if max_move is None:
+                capped, longest = jnp.asarray(False), jnp.inf
+            else:
+                # No particle moves farther than max_move in one step (nor tunnels through a
+                # body). Each is held back on its own: scaling the whole step by its longest
+                # move let one particle that pushes against the body freeze all the others.
+                length = jnp.linalg.norm(dq, axis=1, keepdims=True)
+                capped = jnp.any(length > max_move)
+                dq = dq * jnp.minimum(1.0, max_move / jnp.maximum(length, 1e-300))
+                # the line search's longest step: t · (the farthest move) ≤ max_move
+                longest = max_move / jnp.maximum(jnp.max(jnp.linalg.norm(dq, axis=1)), 1e-300)
             slope = jnp.vdot(g, dq)
             curvature = jnp.vdot(dq, hvp(dq) - mu * mdiag * dq)
             path = lambda t: q + t * dq
-            t, e_t = _line_search(energy, path, e, slope)
+            t, e_t = _line_search(energy, path, e, slope, longest=longest)
             q_new = path(t)
             e_new, g_new = value_and_grad(q_new, params)
             predicted = -(t * slope + 0.5 * t * t * curvature)
@@ -198,8 +211,11 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             # Damping (the trust region): relax it fast after full, well-predicted steps
             # (the preconditioner need not change: only the CG operator sees μ), keep it
             # after short steps, raise it after failures.
-            full = accept & (t >= 1.0) & (ratio > 0.5)
-            mu = jnp.where(full, mu / 10.0, jnp.where(accept & (t >= 0.25), mu, 4.0 * mu))
+            # A step held back by max_move raises the damping instead: a small μ lets the
+            # nearly free modes (a garment not yet resting on the body) dominate the Newton
+            # step, and that step, cut to max_move, moves the cloth rigidly to no purpose.
+            full = accept & (t >= 1.0) & (ratio > 0.5) & ~capped
+            mu = jnp.where(full, mu / 10.0, jnp.where(capped, 2.0 * mu, jnp.where(accept & (t >= 0.25), mu, 4.0 * mu)))
             # below 10⁻⁶ μ₀ the damping is negligible; keeping it there lets a failed step
             # bring it back to a useful value in a few increases
             mu = jnp.maximum(mu, 1e-6 * mu0)
@@ -234,7 +250,7 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
 
 
 def _minimise_each(params: tuple[Scene, Fabric], q0: Float[Array, "n 3"], rtol: float, max_steps: int,
-                   progress: Callable | None):
+                   progress: Callable | None, max_move: float | None = None):
     """`_minimise`, solved one problem at a time under `jax.vmap` (in one compiled loop).
 
     Vectorised, the Newton loop would run every drape until the slowest has converged, take
@@ -245,7 +261,7 @@ def _minimise_each(params: tuple[Scene, Fabric], q0: Float[Array, "n 3"], rtol: 
     @jax.custom_batching.sequential_vmap
     def run(dynamic):
         (scene, fabric), q = eqx.combine(dynamic, static)
-        return _minimise(scene, fabric, q, rtol, max_steps, progress)
+        return _minimise(scene, fabric, q, rtol, max_steps, progress, max_move=max_move)
 
     return run(dynamic)
 
@@ -304,6 +320,7 @@ def settle(
     max_steps: int = 400,
     throw: bool = True,
     progress: Callable | None = None,
+    max_move: float | None = None,
 ) -> Equilibrium:
     """The static drape: the stable equilibrium of the cloth under gravity, contact and holds.
 
@@ -320,6 +337,9 @@ def settle(
             call), from a program much smaller (quicker to compile) than the solver's.
         throw: raise if the solve did not converge or produced NaN (like diffrax's `throw`).
         progress: optional callback(step, residual_N, energy_J, damping) per Newton step.
+        max_move: if given, no particle moves more than this (m) in one Newton step: for
+            scenes where large forces would carry the cloth through a thin solid in one
+            step (seams pulling panels around a body's arms), at the cost of more steps.
 
     Returns:
         `Equilibrium`; `positions` is differentiable with respect to every floating-point
@@ -329,7 +349,7 @@ def settle(
     q0 = x_start[scene.free]
     params = (scene, fabric)
     q_star, steps, residual, converged = _minimise_each(
-        lax.stop_gradient(params), lax.stop_gradient(q0), rtol, max_steps, progress
+        lax.stop_gradient(params), lax.stop_gradient(q0), rtol, max_steps, progress, max_move
     )
     q = _implicit(params, q_star)
     if throw:

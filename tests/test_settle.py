@@ -119,3 +119,19 @@ def test_cusick_solves_do_not_hang_on_one_core():
         "for seed in range(2): lab.cusick(f, seed=seed)\n"
     )
     subprocess.run([sys.executable, "-c", script], check=True, timeout=240)
+
+
+def test_max_move_bounds_every_step_and_reaches_the_same_equilibrium():
+    """`max_move` holds each particle to that distance per Newton step (here 1 mm: a strip
+    whose tip drops 5 cm), and the solve still ends where the unbounded one does."""
+    fabric = strip_fabric(8.0)
+    _, scene = lab.cantilever_scene()
+    x0 = np.asarray(scene.positions)
+    for steps in (1, 3):
+        eq = cj.settle(scene, fabric, max_steps=steps, throw=False, max_move=1e-3)
+        moved = np.linalg.norm(np.asarray(eq.positions) - x0, axis=1).max()
+        assert 0.5e-3 * steps < moved <= 1e-3 * steps + 1e-12
+    bounded = cj.settle(scene, fabric, max_steps=400, max_move=1e-3)
+    free = cj.settle(scene, fabric)
+    assert int(bounded.steps) > 50 > int(free.steps)
+    np.testing.assert_allclose(bounded.positions, free.positions, atol=1e-7)

@@ -9,12 +9,14 @@ A pattern never knows about particles; a scene never knows about patterns.
 from .body import body_collider, load_body
 from .garmentcode import from_spec, read_garmentcode, to_spec, write_garmentcode
 from .mannequin import Mannequin
+from .library import SHIPPED, a_line_skirt, dress, shipped, t_shirt
 from .meshing import GarmentMesh, mesh_pattern
 from .pattern import (Arc, CubicBezier, Edge, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
                       Stitch, dart)
-from .sew import SEAM_STIFFNESS, garment_scene, seam_springs
+from .sew import SEAM_STIFFNESS, SewnGarment, body_and_mesh, garment_scene, seam_springs, sew
 
 __all__ = [
+    "SHIPPED", "SewnGarment", "a_line_skirt", "body_and_mesh", "dress", "sew", "shipped", "t_shirt",
     "Arc", "CubicBezier", "Edge", "GarmentMesh", "Line", "Mannequin", "Panel", "Pattern", "PatternError", "QuadraticBezier",
     "SEAM_STIFFNESS", "SeamSide", "Stitch", "body_collider", "dart", "from_spec", "garment_scene", "load_body",
     "mesh_pattern",

@@ -59,6 +59,11 @@ def _torso_and_legs(body: "Mannequin", x):
     return body._torso_and_legs(x)
 
 
+@jax.jit
+def _signed_distance(body: "Mannequin", x):
+    return body.signed_distance(x)
+
+
 class Mannequin(Collider):
     """A parametric standing body (see the module's docstring). Build with `Mannequin.make`.
 
@@ -159,6 +164,32 @@ class Mannequin(Collider):
         q = jnp.sqrt(jnp.sum(y * y, axis=-1) + 1e-30)
         head = (q - 1.0) * q / jnp.sqrt(jnp.sum((y / r) ** 2, axis=-1) + 1e-30)
         return _smooth_min(d, head, self.blend)
+
+    def to_trimesh(self, spacing: float = 0.01):
+        """The skin as a closed triangle mesh (`trimesh.Trimesh`, m, z up): the zero set of
+        the distance sampled every `spacing` m (marching tetrahedra, `sdf.isosurface`)."""
+        import trimesh
+
+        from ..sdf import isosurface
+
+        if not (np.isfinite(spacing) and 0 < spacing <= 0.05):
+            raise ValueError(f"the mannequin's mesh spacing must be 0–0.05 m, got {spacing}")
+        parts, head = np.asarray(self.parts), np.asarray(self.head)
+        ends = np.concatenate([parts[:, :3] - parts[:, 6:7], parts[:, 3:6] + parts[:, 6:7],
+                               parts[:, :3] + parts[:, 6:7], parts[:, 3:6] - parts[:, 6:7],
+                               head[None, :3] + head[None, 3:], head[None, :3] - head[None, 3:]])
+        width = float(np.max(np.asarray(self.axes)))
+        lo = np.minimum(ends.min(0), [-width, -width, 0.0]) - 3 * spacing - float(self.blend)
+        hi = np.maximum(ends.max(0), [width, width, 0.0]) + 3 * spacing + float(self.blend)
+        n = np.ceil((hi - lo) / spacing).astype(int) + 1
+        grid = np.stack(np.meshgrid(*[lo[d] + spacing * np.arange(n[d]) for d in range(3)], indexing="ij"), -1)
+        flat = grid.reshape(-1, 3)
+        chunk = 1 << 18  # one compiled shape for every chunk: the last one padded
+        padded = np.concatenate([flat, np.repeat(flat[-1:], -len(flat) % chunk, 0)])
+        values = np.concatenate([np.asarray(_signed_distance(self, jnp.asarray(padded[k:k + chunk])))
+                                 for k in range(0, len(padded), chunk)])[:len(flat)]
+        vertices, faces = isosurface(values.reshape(n), lo, spacing)
+        return trimesh.Trimesh(vertices, faces)
 
     def girth(self, z: float, samples: int = 720) -> float:
         """The torso's horizontal girth at height z (m): the perimeter of its section,

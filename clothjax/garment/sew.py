@@ -10,18 +10,29 @@ body and drapes the garment in the same solve: f = f_grav + f_elast(X) + f_penal
 
 from __future__ import annotations
 
+import contextlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 
 from ..elements import Springs
 from ..fabric import GRAVITY
 from ..scene import Scene
-from .meshing import GarmentMesh
+from .meshing import GarmentMesh, mesh_pattern
+from .pattern import Pattern
 
 SEAM_STIFFNESS = 3e4
 """Default seam stiffness, N/m²: a 1 cm stretch of seam pulls with 3 N per 1 cm of gap (far
 stiffer than gravity on a garment, softer than the fabric's membrane). Measured: GarmentCode's
 flare skirt sewn onto the mannequin keeps a largest gap of 1.4 mm (3.8 mm at 1e4 N/m², where
 the eased waistband seam holds the membrane's push), in 321 Newton steps (373 at 1e4)."""
+
+
+MAX_MOVE = 0.01
+"""Default farthest move of a particle in one Newton step while sewing, m: less than half
+the thinnest body part (an arm or a leg, ~6 cm across), so no step tunnels through one."""
 
 
 def seam_springs(mesh: GarmentMesh, stiffness: float = SEAM_STIFFNESS) -> Springs:
@@ -42,3 +53,145 @@ def garment_scene(mesh: GarmentMesh, *, colliders=(), held=None, positions=None,
     x0 = mesh.positions if positions is None else positions
     return Scene.build(mesh.cloth, positions=x0, held=held, colliders=tuple(colliders), springs=springs,
                        gravity=gravity, solver=solver, **build)
+
+
+def body_and_mesh(body=None, *, spacing: float = 0.01):
+    """The body as a collider and as a closed mesh (for output and pictures), z up, m.
+
+    `body`: None (the built-in `Mannequin` at its defaults), a `Mannequin`, or a mesh
+    (`trimesh.Trimesh` from `load_body`), whose signed distance is sampled every `spacing` m."""
+    from .body import body_collider
+    from .mannequin import Mannequin
+
+    if body is None:
+        body = Mannequin.make()
+    if isinstance(body, Mannequin):
+        return body, body.to_trimesh(max(spacing, 0.015))
+    return body_collider(body, spacing=spacing), body
+
+
+@dataclass(frozen=True, eq=False)
+class SewnGarment:
+    """A garment sewn and draped on a body (`sew`).
+
+    Attributes:
+        name: the pattern's name.
+        mesh: the meshed pattern (particles, triangles, panels, seams).
+        positions: (N, 3) the settled particles, m (z up).
+        fabric: the fabric it was sewn in.
+        body: the body's collider; body_vertices (V, 3) m and body_faces (F, 3): its skin.
+        steps, residual, converged: the solver's statistics (residual: largest force, N).
+        seconds: wall time of meshing, compiling and solving, s.
+    """
+
+    name: str
+    mesh: GarmentMesh
+    positions: np.ndarray
+    fabric: object
+    body: object
+    body_vertices: np.ndarray
+    body_faces: np.ndarray
+    steps: int
+    residual: float
+    converged: bool
+    seconds: float
+
+    def seam_gaps(self) -> np.ndarray:
+        """(S,) distance between the two particles of each seam pair, m."""
+        return self.mesh.seam_gaps(self.positions)
+
+    def depth_inside(self) -> np.ndarray:
+        """(N,) how deep each particle is inside the body, m (0 outside)."""
+        import jax.numpy as jnp
+
+        d = np.asarray(self.body.signed_distance(jnp.asarray(self.positions)))
+        return np.maximum(-d, 0.0)
+
+    def report(self) -> dict:
+        """The quality figures: largest seam gap (m), share of particles more than 2 mm
+        inside the body, particles, Newton steps, seconds."""
+        gaps = self.seam_gaps()
+        return {"particles": int(self.mesh.n_particles), "largest_seam_gap_m": float(gaps.max()) if len(gaps) else 0.0,
+                "inside_2mm_fraction": float(np.mean(self.depth_inside() > 2e-3)),
+                "newton_steps": int(self.steps), "converged": bool(self.converged), "seconds": float(self.seconds)}
+
+    def save(self, folder: str | os.PathLike) -> list[Path]:
+        """Write `<name>.h5`, `<name>.obj` and `<name>.png` into `folder` (see the README's
+        "Garments" section for the HDF5 layout). Each is written under a temporary name and
+        renamed only once all three are complete: a failure leaves none of them."""
+        import h5py
+        import trimesh
+
+        from .. import __version__
+        from ..drape import atomic_path, fabric_attributes
+        from ..render import render_garment
+
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise FileNotFoundError(f"output folder {folder} does not exist")
+        paths = [folder / f"{self.name}{suffix}" for suffix in (".h5", ".obj", ".png")]
+        faces = np.asarray(self.mesh.cloth.faces)
+        with contextlib.ExitStack() as stack:
+            h5, obj, png = (stack.enter_context(atomic_path(p)) for p in paths)
+            with h5py.File(h5, "w") as f:
+                f.create_dataset("positions", data=self.positions)
+                f.create_dataset("faces", data=faces)
+                f.create_dataset("uv", data=np.asarray(self.mesh.cloth.uv))
+                f.create_dataset("panel", data=self.mesh.panel)
+                f.create_dataset("seams", data=self.mesh.seams)
+                f.create_dataset("body_vertices", data=self.body_vertices)
+                f.create_dataset("body_faces", data=self.body_faces)
+                f.attrs["clothjax_version"] = __version__
+                f.attrs["kind"] = "garment"
+                f.attrs["name"] = self.name
+                f.attrs["units"] = "SI: m, kg/m^2, N/m, N*m"
+                f.attrs["panel_names"] = np.array(self.mesh.panel_names, dtype=h5py.string_dtype())
+                for key, value in fabric_attributes(self.fabric).items():
+                    f.attrs[f"fabric/{key}"] = value
+                for key, value in self.report().items():
+                    f.attrs[f"solver/{key}"] = value
+            trimesh.Trimesh(self.positions, faces, process=False).export(obj, file_type="obj")
+            render_garment(self, png)
+        return paths
+
+
+def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_stiffness: float = SEAM_STIFFNESS,
+        max_steps: int = 3000, max_move: float | None = MAX_MOVE, progress=None) -> SewnGarment:
+    """Sew a pattern onto a body and drape it: the seed paper's 2D → 3D step in one solve.
+
+    The panels start flat where the pattern places them; the seams' zero-length springs
+    pull them together around the body while gravity and the body's contact act, and the
+    garment settles (`clothjax.settle`) into its static drape.
+
+    Args:
+        pattern: the sewing pattern (e.g. `read_garmentcode(...)` or `library.shipped(...)`).
+        fabric: the `Fabric` (one for every panel).
+        body: see `body_and_mesh` (default: the built-in mannequin).
+        resolution: particle spacing, m.
+        max_steps: Newton steps at most.
+        max_move: the farthest a particle moves in one Newton step, m (`settle`'s): the seams
+            pull with hundreds of newtons at first, and unchecked steps carry panels
+            through the arms and torso.
+        progress: optional callback(step, residual_N, energy_J, damping).
+
+    Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
+    change) if the solve diverges or does not settle."""
+    import time
+
+    from ..solve import settle
+
+    start = time.perf_counter()
+    collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
+    mesh = mesh_pattern(pattern, resolution)
+    scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness)
+    eq = settle(scene, fabric, max_steps=max_steps, throw=False, progress=progress, max_move=max_move)
+    x = np.asarray(eq.positions)
+    if not np.all(np.isfinite(x)):
+        raise RuntimeError("sewing diverged (NaN positions): check that the fabric parameters are finite and "
+                           "realistic, or try a coarser --resolution")
+    if not bool(eq.converged):
+        raise RuntimeError(f"the garment did not settle within {max_steps} Newton steps (largest force "
+                           f"{float(eq.residual):.2g} N): raise --max-steps, or check that the pattern's panels "
+                           "are placed around the body")
+    return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices), np.asarray(skin.faces),
+                       int(eq.steps), float(eq.residual), bool(eq.converged), time.perf_counter() - start)

@@ -1,0 +1,135 @@
+"""The shipped garments: their drafts, their pattern files, and sewing one from the command line."""
+
+import json
+import math
+
+import h5py
+import numpy as np
+import pytest
+
+import clothjax as cj
+from clothjax import garment as G
+from clothjax.cli import main
+from clothjax.garment import library
+
+
+def test_shipped_files_are_the_drafts(tmp_path):
+    """The package's pattern files are what the drafts write at the default measurements."""
+    written = library.write_shipped(tmp_path)
+    assert [p.name for p in written] == [f"{n}_specification.json" for n in G.SHIPPED]
+    for path in written:
+        shipped = library.PATTERNS / path.name
+        assert json.loads(path.read_text()) == json.loads(shipped.read_text()), (
+            f"{shipped} is stale: regenerate it with clothjax.garment.library.write_shipped()")
+
+
+@pytest.mark.parametrize("name,panels,darts", [("skirt", 2, 4), ("shirt", 6, 0), ("dress", 4, 10)])
+def test_shipped_garments_read_as_patterns(name, panels, darts):
+    pattern = G.shipped(name)
+    assert (len(pattern.panels), len(pattern.darts)) == (panels, darts)
+    draft = library.DRAFTS[name]()
+    for key, panel in pattern.panels.items():  # the file holds the draft's panels, placed alike
+        np.testing.assert_allclose(panel.rotation, draft.panels[key].rotation, atol=1e-12)
+        np.testing.assert_allclose(panel.translation, draft.panels[key].translation, atol=1e-12)
+        assert abs(panel.area - draft.panels[key].area) < 1e-9
+
+
+def test_seams_join_matching_lengths_and_darts_shape_the_waist():
+    skirt = G.shipped("skirt")
+    for st in skirt.stitches:  # a draft's seams need no easing
+        assert abs(skirt.side_length(st.a) - skirt.side_length(st.b)) < 1e-3 * skirt.side_length(st.a)
+    front = skirt.panels["front"]
+    waist = sum(e.chord for e in front.edges if e.label.startswith("waist"))
+    # the front's finished waist (darts closed) is a quarter of the body's plus its ease, times two
+    assert waist == pytest.approx((0.76 + 0.02) / 2, abs=1e-9)
+    dress = G.shipped("dress")
+    labels = {e.label for e in dress.panels["bodice_front"].edges}
+    assert {"dart_bust_right_in", "dart_bust_left_out", "dart_right_in"} <= labels
+    # the front side seam's two stretches, either side of the bust dart, cover the back's one
+    sides = [st for st in dress.stitches if st.a.panel == "bodice_front" and "side" in
+             dress.panels["bodice_front"].edges[st.a.edge].label]
+    assert len(sides) == 4 and sorted((st.b.start, st.b.end) for st in sides)[0][0] == 0.0
+
+
+def test_shirt_sleeves_straddle_the_arms():
+    """Each sleeve half starts beside its arm, in front of or behind it, so the seams close
+    around the arm (the mannequin's arm axis crosses every sleeve panel's outline)."""
+    shirt = G.shipped("shirt")
+    body = G.Mannequin.make()
+    for name in ("right_sleeve_front", "right_sleeve_back", "left_sleeve_front", "left_sleeve_back"):
+        panel = shirt.panels[name]
+        outline = panel.place(panel.outline())
+        side = 1 if name.startswith("right") else 0
+        start, end = np.asarray(body.parts[2 + side, :3]), np.asarray(body.parts[2 + side, 3:6])
+        t = np.linspace(0, 1, 400)[:, None]
+        axis = start + t * (end - start)
+        from matplotlib.path import Path as Polygon
+
+        inside = Polygon(outline[:, [0, 2]]).contains_points(axis[:, [0, 2]])
+        assert inside.any() and not inside.all()
+        assert np.all(np.abs(outline[:, 1]) > 0.1)  # off the arm (its radius is ~5 cm)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(waist=-0.7), "waist must be a positive length"),
+    (dict(flare=60.0), "flare must be 0–45 degrees"),
+    (dict(length=float("nan")), "length must be a positive length"),
+])
+def test_bad_measurements_name_the_argument(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        G.a_line_skirt(**kwargs)
+
+
+def test_unknown_shipped_garment():
+    with pytest.raises(ValueError, match="shipped garments are skirt, shirt, dress"):
+        G.shipped("kilt")
+
+
+@pytest.mark.parametrize("args,match", [
+    (["garment", "kilt", "--out", "{d}"], "pattern must be one of skirt, shirt, dress"),
+    (["garment", "skirt", "--out", "{d}/missing"], "does not exist"),
+    (["garment", "skirt", "--out", "{d}", "--resolution", "0.5"], "--resolution must be"),
+    (["garment", "{d}/nothing.json", "--out", "{d}"], "no such file"),
+    (["garment", "{d}/bad.json", "--out", "{d}"], "not a readable JSON file"),
+    (["garment", "skirt", "--out", "{d}", "--body", "{d}/open.obj"], "not closed"),
+    (["garment", "skirt", "--out", "{d}", "--body", "{d}/closed.obj", "--body-units", "cm"], "tall: check its units"),
+    (["garment", "skirt", "--out", "{d}", "--bend=-1"], "Fabric.bend must be positive"),
+])
+def test_garment_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match):
+    import trimesh
+
+    (tmp_path / "bad.json").write_text("{ not json")
+    sphere = trimesh.creation.icosphere(radius=0.8)
+    sphere.export(tmp_path / "closed.obj")
+    trimesh.Trimesh(sphere.vertices, sphere.faces[:-5]).export(tmp_path / "open.obj")
+    before = set(tmp_path.iterdir())
+    code = main([a.format(d=tmp_path) for a in args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert match in err and "\n" not in err and "Traceback" not in err
+    assert set(tmp_path.iterdir()) == before
+
+
+def test_garment_command_sews_the_skirt(tmp_path, capsys):
+    """The shipped skirt, sewn onto the mannequin at 5 cm from the command line: the files
+    hold what the README says, the seams are closed and nothing is inside the body."""
+    assert main(["garment", "skirt", "--resolution", "0.05", "--out", str(tmp_path), "--fabric", "denim"]) == 0
+    out = capsys.readouterr().out
+    assert "skirt:" in out and "largest seam gap" in out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["skirt.h5", "skirt.obj", "skirt.png"]
+    with h5py.File(tmp_path / "skirt.h5") as f:
+        x, faces, seams = f["positions"][...], f["faces"][...], f["seams"][...]
+        assert x.shape == (f["uv"].shape[0], 3) and f["panel"].shape == (len(x),)
+        assert set(np.unique(f["panel"][...])) == {0, 1}
+        assert f["body_vertices"].shape[1] == 3 and f["body_faces"].shape[1] == 3
+        assert f.attrs["fabric/density_kg_per_m2"] == cj.named_fabrics()["denim"].density
+        assert f.attrs["solver/converged"]
+        gap = np.linalg.norm(x[seams[:, 0]] - x[seams[:, 1]], axis=1).max()
+        assert gap < 3e-3 and math.isclose(gap, f.attrs["solver/largest_seam_gap_m"])
+        body = G.Mannequin.make()
+        import jax.numpy as jnp
+
+        assert float(jnp.min(body.signed_distance(jnp.asarray(x)))) > -2e-3
+        # the skirt hangs from the waist: its top at the mannequin's waist, the hem below the hips
+        assert 1.0 < x[:, 2].max() < 1.12 and x[:, 2].min() < 0.6
+    assert faces.max() < len(x)
