@@ -137,23 +137,37 @@ def gradient_recovery(cloth: Cloth, held: np.ndarray) -> tuple[sp.csr_matrix, np
     if (~small).any():
         w1, c1 = _patch_fits(uv, fit[~small], ring[~small])
         cond[~small] = c1
-    two = small | ~(cond < 1e8)
-    graph2 = (graph @ graph).astype(bool).tocsr()
-    ring2, _ = _rows_of(graph2, fit[two]) if two.any() else (np.zeros((0, 1), np.int64), None)
-    width = max(ring.shape[1], ring2.shape[1])
+    # Where the one-ring cannot carry a quadratic (too few or nearly collinear points: the
+    # corners and thin strips of a coarse mesh), fit over the two-ring, and where that
+    # fails too (a sliver of a panel between a dart and an armhole, 3 cm apart), the three-ring.
+    levels = [(np.arange(len(fit)), ring, None, cond)]
+    wider, reach = graph, small | ~(cond < 1e8)
+    for _ in range(2):
+        if not reach.any():
+            break
+        wider = (wider @ graph).astype(bool).tocsr()
+        which = np.nonzero(reach)[0]
+        ring_k, _ = _rows_of(wider, fit[which])
+        w_k, c_k = _patch_fits(uv, fit[which], ring_k)
+        levels.append((which, ring_k, w_k, c_k))
+        reach = np.zeros(len(fit), bool)
+        reach[which[~(c_k < 1e8)]] = True
+    if reach.any():
+        bad = int(fit[np.nonzero(reach)[0][0]])
+        raise MeshError(f"degenerate bending stencil at particle {bad} (badly shaped or folded mesh)")
+    width = max(level[1].shape[1] for level in levels)
     patches = -np.ones((len(fit), width), np.int64)
-    patches[:, : ring.shape[1]] = ring
     weights = np.zeros((len(fit), 2, width))
-    if (~two).any():
-        weights[~two, :, : ring.shape[1]] = w1[~two[~small]]
-    if two.any():
-        patches[two] = -1
-        patches[two, : ring2.shape[1]] = ring2
-        w2, c2 = _patch_fits(uv, fit[two], ring2)
-        if not np.all(c2 < 1e8):
-            bad = int(fit[two][np.argmax(np.where(np.isfinite(c2), c2, np.inf))])
-            raise MeshError(f"degenerate bending stencil at particle {bad} (badly shaped or folded mesh)")
-        weights[two, :, : ring2.shape[1]] = w2
+    patches[:, : ring.shape[1]] = ring
+    one = ~(small | ~(cond < 1e8))
+    if one.any():
+        weights[one, :, : ring.shape[1]] = w1[one[~small]]
+    for which, ring_k, w_k, c_k in levels[1:]:
+        ok = which[c_k < 1e8]  # set here; wider levels overwrite the ones that failed
+        patches[ok] = -1
+        patches[ok, : ring_k.shape[1]] = ring_k[c_k < 1e8]
+        weights[ok] = 0.0
+        weights[ok, :, : ring_k.shape[1]] = w_k[c_k < 1e8]
     valid = patches >= 0
     for comp in range(2):
         rows.append(np.broadcast_to(2 * fit[:, None] + comp, patches.shape)[valid])

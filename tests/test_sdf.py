@@ -50,3 +50,27 @@ def test_cloth_rests_on_a_mesh_as_on_the_exact_solid(ball, cotton):
     assert np.max(np.abs(radius(on_mesh) - radius(on_sphere))) < 1e-4
     # resting on it: within the contact margin of the true surface
     assert np.min(np.linalg.norm(on_sphere, axis=1)) > 0.1 - 1e-4
+
+
+def test_isosurface_of_a_sphere_is_closed_outward_and_on_the_zero_set():
+    from clothjax.sdf import isosurface
+
+    h = 0.05
+    axis = np.arange(-1.0, 1.0 + 1e-9, h)
+    x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
+    vertices, faces = isosurface(np.sqrt(x**2 + y**2 + z**2) - 0.7, np.array([-1.0, -1.0, -1.0]), h)
+    mesh = trimesh.Trimesh(vertices, faces)  # trimesh's own clean-up keeps it closed: no zero-area faces
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert mesh.volume == pytest.approx(4 / 3 * np.pi * 0.7**3, rel=0.02)  # > 0: the faces wind outward
+    assert np.abs(np.linalg.norm(mesh.vertices, axis=1) - 0.7).max() < 0.1 * h
+
+
+def test_mannequin_mesh_is_closed_and_as_tall_as_the_body():
+    from clothjax.garment import Mannequin
+
+    body = Mannequin.make()
+    mesh = body.to_trimesh(0.02)
+    assert mesh.is_watertight and mesh.volume > 0
+    assert 1.55 < mesh.bounds[1, 2] - mesh.bounds[0, 2] < 1.72
+    d = np.asarray(body.signed_distance(jnp.asarray(mesh.vertices)))
+    assert np.abs(d).max() < 0.01  # the vertices lie on the skin (to the distance's accuracy)

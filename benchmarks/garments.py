@@ -1,0 +1,72 @@
+"""Garments sewn onto the built-in mannequin: wall time, seam gaps, penetration. JSON lines.
+
+    python benchmarks/garments.py                          # shipped garments + GarmentCode's, 1 cm
+    python benchmarks/garments.py --resolution 0.02 --only skirt shirt
+
+Each garment is sewn by the `clothjax garment` command in a new process, so its wall time
+includes starting Python, meshing, the mannequin, compiling and writing the files (the
+issue's goal: ≤ 60 s at 1 cm, compilation included). From the written .h5: the largest
+seam gap (goal ≤ 3 mm), the share of particles more than 2 mm inside the body (goal
+< 0.1 %), whether any position is NaN, and the Newton steps. Self-collision is not
+modelled yet, so layers passing through each other are not measured.
+
+Garments: the shipped skirt, shirt and dress, and GarmentCode's own flare skirt and
+pencil dress (`tests/data/garmentcode/`, unmodified copies from its repository).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import h5py
+import jax.numpy as jnp
+import numpy as np
+
+DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "garmentcode"
+GARMENTS = {"skirt": "skirt", "shirt": "shirt", "dress": "dress",
+            "gc_flare_skirt": str(DATA / "flare_skirt_specification.json"),
+            "gc_pencil_dress": str(DATA / "dress_pencil_specification.json")}
+
+
+def sew(name: str, pattern: str, resolution: float) -> dict:
+    from clothjax.garment import Mannequin
+
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "clothjax.cli", "garment", pattern, "--resolution",
+                               str(resolution), "--out", out], capture_output=True, text=True)
+        wall = time.perf_counter() - start
+        record = {"garment": name, "resolution_m": resolution, "wall_s": round(wall, 1), "exit": proc.returncode}
+        if proc.returncode != 0:
+            record["error"] = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
+            return record
+        (h5,) = Path(out).glob("*.h5")
+        with h5py.File(h5) as f:
+            x, seams = f["positions"][...], f["seams"][...]
+            solver = {k.split("/", 1)[1]: f.attrs[k] for k in f.attrs if k.startswith("solver/")}
+    depth = -np.asarray(Mannequin.make().signed_distance(jnp.asarray(x)))
+    gaps = np.linalg.norm(x[seams[:, 0]] - x[seams[:, 1]], axis=1)
+    record.update(particles=len(x), newton_steps=int(solver["newton_steps"]), solve_s=round(float(solver["seconds"]), 1),
+                  largest_seam_gap_mm=round(1e3 * float(gaps.max()), 2),
+                  inside_2mm_percent=round(100 * float(np.mean(depth > 2e-3)), 3),
+                  deepest_mm=round(1e3 * float(depth.max()), 2), nan=bool(np.isnan(x).any()))
+    return record
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--resolution", type=float, default=0.01)
+    p.add_argument("--only", nargs="*", choices=list(GARMENTS))
+    args = p.parse_args()
+    for name in args.only or GARMENTS:
+        print(json.dumps(sew(name, GARMENTS[name], args.resolution)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
