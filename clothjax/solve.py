@@ -345,6 +345,8 @@ def settle(
         `Equilibrium`; `positions` is differentiable with respect to every floating-point
         leaf of `scene` and `fabric` (implicit function theorem).
     """
+    if max_move is not None and not (isinstance(max_move, (int, float)) and 0 < max_move < float("inf")):
+        raise ValueError(f"max_move must be a positive length in metres or None, got {max_move!r}")
     x_start = scene.positions if x0 is None else jnp.asarray(x0, dtype=scene.positions.dtype)
     q0 = x_start[scene.free]
     params = (scene, fabric)

@@ -131,6 +131,8 @@ def test_max_move_bounds_every_step_and_reaches_the_same_equilibrium():
         eq = cj.settle(scene, fabric, max_steps=steps, throw=False, max_move=1e-3)
         moved = np.linalg.norm(np.asarray(eq.positions) - x0, axis=1).max()
         assert 0.5e-3 * steps < moved <= 1e-3 * steps + 1e-12
+    with pytest.raises(ValueError, match="max_move must be a positive length"):
+        cj.settle(scene, fabric, max_move=-1e-3)
     bounded = cj.settle(scene, fabric, max_steps=400, max_move=1e-3)
     free = cj.settle(scene, fabric)
     assert int(bounded.steps) > 50 > int(free.steps)

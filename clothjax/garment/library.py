@@ -63,7 +63,8 @@ def _levels(height: float) -> dict[str, float]:
 
 
 def _depth(girth: float) -> float:
-    """Half the depth (front to back) of a body section of this girth, m (as the mannequin's)."""
+    """Half the depth (front to back) of a body section of this girth, m (an ellipse of the
+    mannequin's hip proportions: where the flat panels are placed, not a fit)."""
     from .mannequin import _ASPECT, _ellipse_axes
 
     return _ellipse_axes(girth, _ASPECT["hips"])[1]
@@ -208,7 +209,7 @@ def t_shirt(*, bust: float = 0.92, height: float = 1.72, arm_pose_angle: float =
     front, back = bodice(0.09 * k), _back(bodice(0.025 * k))
     sleeve = _loop([underarm, underarm + sleeve_length * along, tip + sleeve_length * along, tip],
                    labels={0: "under", 1: "cuff", 2: "top", 3: "cap"})
-    mirror = lambda edges: tuple(_mirrored(e) for e in reversed(edges))  # the other arm, front view
+    left = _back(sleeve)  # the left arm's sleeve in the front view: the right one mirrored in x
     y_front = -(_depth(bust) + 0.012 * k + offset)
     y_back = _depth(bust) + offset
     panels = {
@@ -216,8 +217,8 @@ def t_shirt(*, bust: float = 0.92, height: float = 1.72, arm_pose_angle: float =
         "back": Panel(back, BACK, (0.0, y_back, 0.0), label="body"),
         "right_sleeve_front": Panel(sleeve, FRONT, (0.0, y_front, 0.0), label="sleeve"),
         "right_sleeve_back": Panel(_back(sleeve), BACK, (0.0, y_back, 0.0), label="sleeve"),
-        "left_sleeve_front": Panel(mirror(sleeve), FRONT, (0.0, y_front, 0.0), label="sleeve"),
-        "left_sleeve_back": Panel(_back(mirror(sleeve)), BACK, (0.0, y_back, 0.0), label="sleeve"),
+        "left_sleeve_front": Panel(left, FRONT, (0.0, y_front, 0.0), label="sleeve"),
+        "left_sleeve_back": Panel(_back(left), BACK, (0.0, y_back, 0.0), label="sleeve"),
     }
     # `_back` keeps the front view's labels: "right_*" edges lie at x > 0 on both panels.
     stitches = [_seam(panels, ("front", f"{side}_{seam}"), ("back", f"{side}_{seam}"))
