@@ -119,18 +119,11 @@ def _shaded(x: np.ndarray, faces: np.ndarray, rgb: np.ndarray, light=(0.3, -0.8,
     return np.clip(rgb * (0.35 + 0.65 * np.abs(n @ light))[:, None], 0.0, 1.0)
 
 
-def _vertex_normals(x: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) unit vertex normals, area-weighted, outward for an outward-wound mesh."""
-    n = np.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]])
-    out = np.zeros_like(x)
-    for k in range(3):
-        np.add.at(out, faces[:, k], n)
-    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
-
-
-def render_garment(garment, path: str | Path) -> None:
+def render_garment(garment, path: str | Path, report: dict | None = None) -> None:
     """Write a PNG of a sewn garment on its body: front, side and back views, the panels
-    in different colours, the body grey (`garment.SewnGarment`)."""
+    in different colours, the body grey (`garment.SewnGarment`; `report`: its `report()`,
+    if already computed)."""
+    import trimesh
     from matplotlib import colormaps
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
@@ -138,7 +131,7 @@ def render_garment(garment, path: str | Path) -> None:
     bx, bf = np.asarray(garment.body_vertices), np.asarray(garment.body_faces)
     # The cloth lies within millimetres of the skin, where the painter's ordering of the
     # triangles cannot tell which is in front: draw the skin 6 mm inside.
-    bx = bx - 6e-3 * _vertex_normals(bx, bf)
+    bx = bx - 6e-3 * trimesh.Trimesh(bx, bf, process=False).vertex_normals
     panel = np.asarray(garment.mesh.panel)[faces[:, 0]]
     palette = colormaps["tab10"]
     cloth_rgb = np.array([palette(p % 10)[:3] for p in panel]).reshape(-1, 3)
@@ -150,7 +143,7 @@ def render_garment(garment, path: str | Path) -> None:
     near = (z >= x[:, 2].min() - 0.15) & (z <= x[:, 2].max() + 0.1)
     keep = np.concatenate([near, np.ones(len(faces), bool)])
     plt, fig = _figure(12, 5.2)
-    report = garment.report()
+    report = garment.report() if report is None else report
     for k, (azim, title) in enumerate(((-90, "front"), (0, "side (wearer's left)"), (90, "back"))):
         ax = fig.add_subplot(1, 3, k + 1, projection="3d")
         rgb = np.concatenate([body_rgb, cloth_rgb])

@@ -139,6 +139,8 @@ def _skirt(waist: float, hips: float, height: float, length: float, flare: float
            offset: float, prefix: str = "") -> tuple[dict, list[Stitch]]:
     """The panels "<prefix>front" and "<prefix>back" of a skirt, placed around the body
     with the waist at the body's waist, and their darts and side seams."""
+    if not 0 <= flare < 45:
+        raise ValueError(f"flare must be 0–45 degrees, got {flare}")
     z = _levels(height)
     hip_drop = z["waist"] - z["hips"]
     y = _depth(hips) + offset
@@ -166,8 +168,6 @@ def a_line_skirt(*, waist: float = 0.76, hips: float = 0.99, height: float = 1.7
         flare: the side seams' angle below the hips, degrees.
         offset: the flat panels' distance from the body's hips, m."""
     _check(waist=waist, hips=hips, height=height, length=length, offset=offset)
-    if not 0 <= flare < 45:
-        raise ValueError(f"flare must be 0–45 degrees, got {flare}")
     panels, stitches = _skirt(waist, hips, height, length, flare, ease, offset)
     return Pattern(panels, tuple(stitches), name="skirt").validate()
 
@@ -295,8 +295,6 @@ def dress(*, bust: float = 0.92, waist: float = 0.76, hips: float = 0.99, height
         skirt_length: waist to hem, m.
         flare: the skirt's side seams' angle below the hips, degrees."""
     _check(bust=bust, waist=waist, hips=hips, height=height, skirt_length=skirt_length, offset=offset)
-    if not 0 <= flare < 45:
-        raise ValueError(f"flare must be 0–45 degrees, got {flare}")
     k = height / 1.72
     z = _levels(height)
     panels, stitches = _skirt(waist, hips, height, skirt_length, flare, ease, offset, prefix="skirt_")
@@ -306,9 +304,9 @@ def dress(*, bust: float = 0.92, waist: float = 0.76, hips: float = 0.99, height
             ("back", 1.0, 0.03, 0.15, None, 0.02)):
         skirt = panels[f"skirt_{part}"]
         edges = skirt.edges if part == "front" else _back(skirt.edges)  # read in the front view
-        waist_edges = [edges[_edge(skirt, n) if part == "front" else len(edges) - 1 - _edge(skirt, n)]
-                       for n in ("waist_left", "dart_left_out", "dart_left_in", "waist_centre", "dart_right_out",
-                                 "dart_right_in", "waist_right")]
+        by_label = {e.label: e for e in edges}  # `_back` keeps the labels
+        waist_edges = [by_label[n] for n in ("waist_left", "dart_left_out", "dart_left_in", "waist_centre",
+                                             "dart_right_out", "dart_right_in", "waist_right")]
         # the skirt's waist runs right to left: its edges' ends, read backwards
         waist_points = [e.end for e in waist_edges] + [waist_edges[-1].start]
         waist_points = [(p[0], 0.0) for p in waist_points]

@@ -131,6 +131,7 @@ class SewnGarment:
             raise FileNotFoundError(f"output folder {folder} does not exist")
         paths = [folder / f"{self.name}{suffix}" for suffix in (".h5", ".obj", ".png")]
         faces = np.asarray(self.mesh.cloth.faces)
+        report = self.report()
         with contextlib.ExitStack() as stack:
             h5, obj, png = (stack.enter_context(atomic_path(p)) for p in paths)
             with h5py.File(h5, "w") as f:
@@ -148,10 +149,10 @@ class SewnGarment:
                 f.attrs["panel_names"] = np.array(self.mesh.panel_names, dtype=h5py.string_dtype())
                 for key, value in fabric_attributes(self.fabric).items():
                     f.attrs[f"fabric/{key}"] = value
-                for key, value in self.report().items():
+                for key, value in report.items():
                     f.attrs[f"solver/{key}"] = value
             trimesh.Trimesh(self.positions, faces, process=False).export(obj, file_type="obj")
-            render_garment(self, png)
+            render_garment(self, png, report)
         return paths
 
 
