@@ -70,6 +70,7 @@ def strip_scan(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_fit_interrupt_resume(tmp_path, strip_scan):
     import signal
 

@@ -90,6 +90,7 @@ def test_partial_scan_and_outliers(cotton, strips):
     assert result.values["bend"][0] == pytest.approx(1.6e-5, rel=0.03)
 
 
+@pytest.mark.slow
 def test_joint_warp_weft(cotton, strips):
     start = cotton.replace(bend=2e-5)
     result = fitting.fit_joint(
@@ -238,6 +239,7 @@ def test_cusick_scan_any_rotation(cotton):
     assert abs(result.values["bend"][0] - 1.6e-5) < 3 * result.stderr["bend"][0]
 
 
+@pytest.mark.slow
 def test_cusick_stderr_includes_the_fold_pattern(cotton):
     # measured folds (seed 3) differ from the simulated ones (seed 0): the fitted bend
     # depends on that, and the stderr must say how much

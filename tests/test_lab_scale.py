@@ -92,6 +92,7 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * 4096 / 2**20
 
 
+@pytest.mark.slow
 def test_thirty_fits_of_different_strips_reuse_their_programs_and_memory_stays_bounded(cotton):
     # coarse strips (8 × 2 elements) keep this quick; the compiled programs are the same kind
     from conftest import compilations

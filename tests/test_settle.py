@@ -126,11 +126,12 @@ def test_max_move_bounds_every_step_and_reaches_the_same_equilibrium():
     whose tip drops 5 cm), and the solve still ends where the unbounded one does."""
     fabric = strip_fabric(8.0)
     _, scene = lab.cantilever_scene()
-    x0 = np.asarray(scene.positions)
-    for steps in (1, 3):
-        eq = cj.settle(scene, fabric, max_steps=steps, throw=False, max_move=1e-3)
-        moved = np.linalg.norm(np.asarray(eq.positions) - x0, axis=1).max()
-        assert 0.5e-3 * steps < moved <= 1e-3 * steps + 1e-12
+    x = scene.positions
+    for _ in range(3):  # one step at a time, each from where the last ended (one program)
+        eq = cj.settle(scene, fabric, x, max_steps=1, throw=False, max_move=1e-3)
+        moved = np.linalg.norm(np.asarray(eq.positions) - np.asarray(x), axis=1).max()
+        assert 0.5e-3 < moved <= 1e-3 + 1e-12
+        x = eq.positions
     with pytest.raises(ValueError, match="max_move must be a positive length"):
         cj.settle(scene, fabric, max_move=-1e-3)
     bounded = cj.settle(scene, fabric, max_steps=400, max_move=1e-3)
