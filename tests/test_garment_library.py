@@ -125,7 +125,7 @@ def test_garment_command_sews_the_skirt(tmp_path, capsys):
         assert f.attrs["fabric/density_kg_per_m2"] == cj.named_fabrics()["denim"].density
         assert f.attrs["solver/converged"]
         gap = np.linalg.norm(x[seams[:, 0]] - x[seams[:, 1]], axis=1).max()
-        assert gap < 3e-3 and math.isclose(gap, f.attrs["solver/largest_seam_gap_m"])
+        assert gap <= G.SEAM_TOLERANCE and math.isclose(gap, f.attrs["solver/largest_seam_gap_m"])
         body = G.Mannequin.make()
         import jax.numpy as jnp
 
@@ -172,14 +172,13 @@ def test_gradient_through_a_sewn_sleeve_matches_finite_differences():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["shirt", "dress"])
 def test_shipped_garments_sew_onto_the_mannequin(name):
-    """The shirt and the dress at 3 cm (about a minute each): they settle, nothing is NaN
-    or inside the body. Their largest seam gaps (3.6 and 4.5 mm at 1 cm) miss the issue's
-    3 mm, so this checks only that they stay below 6 mm (`benchmarks/garments.py` measures)."""
+    """The shirt and the dress at 3 cm (about two minutes each): they settle, nothing is NaN
+    or inside the body, and the tightened seams are closed to `SEAM_TOLERANCE`."""
     sewn = G.sew(G.shipped(name), cj.named_fabrics()["cotton"], resolution=0.03)
     report = sewn.report()
     assert report["converged"] and np.all(np.isfinite(sewn.positions))
     assert report["inside_2mm_fraction"] < 1e-3
-    assert report["largest_seam_gap_m"] < 6e-3
+    assert report["largest_seam_gap_m"] <= G.SEAM_TOLERANCE
 
 
 def test_coarse_meshes_of_thin_panel_strips_get_exact_bending_stencils():
@@ -195,3 +194,8 @@ def test_coarse_meshes_of_thin_panel_strips_get_exact_bending_stencils():
     g = (grad @ field).reshape(-1, 2)
     touched = np.abs(grad).sum(1).A1.reshape(-1, 2).sum(1) > 0
     np.testing.assert_allclose(g[touched], np.broadcast_to([0.3, -1.7], g[touched].shape), atol=1e-9)
+
+
+def test_sewing_refuses_a_seam_tolerance_that_is_not_a_length():
+    with pytest.raises(ValueError, match="seam tolerance must be a positive length"):
+        G.sew(G.shipped("skirt"), cj.named_fabrics()["cotton"], seam_tolerance=0.0)

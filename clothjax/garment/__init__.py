@@ -15,12 +15,13 @@ from .library import SHIPPED, a_line_skirt, dress, shipped, t_shirt
 from .meshing import GarmentMesh, mesh_pattern
 from .pattern import (Arc, CubicBezier, Edge, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
                       Stitch, dart)
-from .sew import SEAM_STIFFNESS, SewnGarment, body_and_mesh, garment_scene, seam_springs, sew
+from .sew import SEAM_STIFFNESS, SEAM_TOLERANCE, SewnGarment, body_and_mesh, garment_scene, seam_springs, sew
 
 __all__ = [
     "SHIPPED", "SewnGarment", "a_line_skirt", "body_and_mesh", "dress", "sew", "shipped", "t_shirt",
     "Arc", "CubicBezier", "Edge", "GarmentMesh", "Line", "Mannequin", "Panel", "Pattern", "PatternError", "QuadraticBezier",
-    "SEAM_STIFFNESS", "SeamSide", "Stitch", "body_collider", "dart", "from_spec", "garment_scene", "load_body",
+    "SEAM_STIFFNESS", "SEAM_TOLERANCE", "SeamSide", "Stitch", "body_collider", "dart", "from_spec", "garment_scene",
+    "load_body",
     "mesh_pattern",
     "read_garmentcode", "seam_springs", "to_spec", "write_garmentcode",
 ]

@@ -15,6 +15,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import equinox as eqx
 import numpy as np
 
 from ..elements import Springs
@@ -29,6 +30,16 @@ stiffer than gravity on a garment, softer than the fabric's membrane). Measured:
 flare skirt sewn onto the mannequin keeps a largest gap of 1.4 mm (3.8 mm at 1e4 N/m², where
 the eased waistband seam holds the membrane's push), in 321 Newton steps (373 at 1e4)."""
 
+
+SEAM_TOLERANCE = 1e-3
+"""Widest seam gap that sewing leaves, m. Where the membrane pulls hard on a seam (the
+corners where three or four seams meet: underarms, the waist's side seams) the penalty at
+`SEAM_STIFFNESS` holds a gap of 3–5 mm at 1 cm spacing; sewing then stiffens the seams
+`SEAM_STIFFENING`-fold and settles again from where the garment is, at most `SEAM_ROUNDS`
+times, as a tailor pulls a stitch tight after the fabric has found its place."""
+
+SEAM_STIFFENING = 10.0
+SEAM_ROUNDS = 2
 
 MAX_MOVE = 0.01
 """Default farthest move of a particle in one Newton step while sewing, m: less than half
@@ -82,6 +93,7 @@ class SewnGarment:
         body: the body's collider; body_vertices (V, 3) m and body_faces (F, 3): its skin.
         steps, residual, converged: the solver's statistics (residual: largest force, N).
         seconds: wall time of meshing, compiling and solving, s.
+        seam_stiffness: the seams' stiffness at the end of sewing, N/m² (see `SEAM_TOLERANCE`).
     """
 
     name: str
@@ -95,6 +107,7 @@ class SewnGarment:
     residual: float
     converged: bool
     seconds: float
+    seam_stiffness: float = SEAM_STIFFNESS
 
     def seam_gaps(self) -> np.ndarray:
         """(S,) distance between the two particles of each seam pair, m."""
@@ -113,7 +126,8 @@ class SewnGarment:
         gaps = self.seam_gaps()
         return {"particles": int(self.mesh.n_particles), "largest_seam_gap_m": float(gaps.max()) if len(gaps) else 0.0,
                 "inside_2mm_fraction": float(np.mean(self.depth_inside() > 2e-3)),
-                "newton_steps": int(self.steps), "converged": bool(self.converged), "seconds": float(self.seconds)}
+                "newton_steps": int(self.steps), "converged": bool(self.converged), "seconds": float(self.seconds),
+                "seam_stiffness_N_per_m2": float(self.seam_stiffness)}
 
     def save(self, folder: str | os.PathLike) -> list[Path]:
         """Write `<name>.h5`, `<name>.obj` and `<name>.png` into `folder` (see the README's
@@ -157,7 +171,8 @@ class SewnGarment:
 
 
 def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_stiffness: float = SEAM_STIFFNESS,
-        max_steps: int = 3000, max_move: float | None = MAX_MOVE, progress=None) -> SewnGarment:
+        seam_tolerance: float = SEAM_TOLERANCE, max_steps: int = 3000, max_move: float | None = MAX_MOVE,
+        progress=None) -> SewnGarment:
     """Sew a pattern onto a body and drape it: the seed paper's 2D → 3D step in one solve.
 
     The panels start flat where the pattern places them; the seams' zero-length springs
@@ -169,7 +184,10 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         fabric: the `Fabric` (one for every panel).
         body: see `body_and_mesh` (default: the built-in mannequin).
         resolution: particle spacing, m.
-        max_steps: Newton steps at most.
+        seam_stiffness: the seams' penalty at first, N/m² (`SEAM_STIFFNESS`).
+        seam_tolerance: the widest seam gap to leave, m: while one is wider, the seams are
+            stiffened and the garment settled again (see `SEAM_TOLERANCE`).
+        max_steps: Newton steps at most in each settle (the first and each tightening).
         max_move: the farthest a particle moves in one Newton step, m (`settle`'s): the seams
             pull with hundreds of newtons at first, and unchecked steps carry panels
             through the arms and torso.
@@ -181,18 +199,28 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
 
     from ..solve import settle
 
+    if not (np.isfinite(seam_tolerance) and seam_tolerance > 0):
+        raise ValueError(f"seam tolerance must be a positive length in metres, got {seam_tolerance}")
     start = time.perf_counter()
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution)
     scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness)
-    eq = settle(scene, fabric, max_steps=max_steps, throw=False, progress=progress, max_move=max_move)
-    x = np.asarray(eq.positions)
-    if not np.all(np.isfinite(x)):
-        raise RuntimeError("sewing diverged (NaN positions): check that the fabric parameters are finite and "
-                           "realistic, or try a coarser --resolution")
-    if not bool(eq.converged):
-        raise RuntimeError(f"the garment did not settle within {max_steps} Newton steps (largest force "
-                           f"{float(eq.residual):.2g} N): raise --max-steps, or check that the pattern's panels "
-                           "are placed around the body")
-    return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices), np.asarray(skin.faces),
-                       int(eq.steps), float(eq.residual), bool(eq.converged), time.perf_counter() - start)
+    x, steps, stiffness = scene.positions, 0, seam_stiffness
+    for tightening in range(SEAM_ROUNDS + 1):
+        if tightening:  # stiffer seams: the same arrays and arguments, so the same compiled solve
+            stiffness *= SEAM_STIFFENING
+            scene = eqx.tree_at(lambda s: s.springs.stiffness, scene, SEAM_STIFFENING * scene.springs.stiffness)
+        eq = settle(scene, fabric, x, max_steps=max_steps, throw=False, progress=progress, max_move=max_move)
+        x, steps = eq.positions, steps + int(eq.steps)
+        if not np.all(np.isfinite(np.asarray(x))):
+            raise RuntimeError("sewing diverged (NaN positions): check that the fabric parameters are finite and "
+                               "realistic, or try a coarser --resolution")
+        if not bool(eq.converged):
+            raise RuntimeError(f"the garment did not settle within {max_steps} Newton steps (largest force "
+                               f"{float(eq.residual):.2g} N): raise --max-steps, or check that the pattern's "
+                               "panels are placed around the body")
+        if not len(mesh.seams) or mesh.seam_gaps(np.asarray(x)).max() <= seam_tolerance:
+            break
+    return SewnGarment(pattern.name, mesh, np.asarray(x), fabric, collider, np.asarray(skin.vertices),
+                       np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
+                       time.perf_counter() - start, stiffness)
