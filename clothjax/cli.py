@@ -130,7 +130,10 @@ def _parser() -> argparse.ArgumentParser:
                          help="the body file's up axis (default y, as GarmentCode's bodies)")
     add_fabric_arguments(garment)
     garment.add_argument("--resolution", type=number, default=0.01, help="particle spacing, m (default 0.01)")
-    garment.add_argument("--max-steps", type=int, default=3000, help="Newton steps at most (default 3000)")
+    garment.add_argument("--max-steps", type=int, default=3000,
+                         help="Newton steps at most in each settle (default 3000)")
+    garment.add_argument("--seam-tolerance", type=float, default=None,
+                         help="widest seam gap to leave, m: wider ones are tightened (default 0.001)")
     garment.set_defaults(handler=_cmd_garment)
 
     sweep = sub.add_parser("sweep", help="drape a grid of fabrics or specimens on all cores into one resumable file")
@@ -320,6 +323,9 @@ def _cmd_garment(args):
         raise UsageError(f"--resolution must be {lo}–{hi} m, got {args.resolution}")
     if args.max_steps < 1:
         raise UsageError(f"--max-steps must be at least 1, got {args.max_steps}")
+    tolerance = garment.SEAM_TOLERANCE if args.seam_tolerance is None else args.seam_tolerance
+    if not 0 < tolerance < args.resolution:
+        raise UsageError(f"--seam-tolerance must be a positive length below the resolution, m, got {tolerance}")
     if args.pattern in garment.SHIPPED:
         pattern = garment.shipped(args.pattern)
     elif Path(args.pattern).suffix.lower() == ".json":
@@ -334,7 +340,7 @@ def _cmd_garment(args):
           f"{describe(fabric)}", file=sys.stderr)
     progress = Progress(pattern.name)
     sewn = garment.sew(pattern, fabric, body=body, resolution=args.resolution, max_steps=args.max_steps,
-                       progress=progress)
+                       seam_tolerance=tolerance, progress=progress)
     progress.done(sewn)
     paths = sewn.save(out)
     r = sewn.report()

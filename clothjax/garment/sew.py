@@ -34,9 +34,10 @@ the eased waistband seam holds the membrane's push), in 321 Newton steps (373 at
 SEAM_TOLERANCE = 1e-3
 """Widest seam gap that sewing leaves, m. Where the membrane pulls hard on a seam (the
 corners where three or four seams meet: underarms, the waist's side seams) the penalty at
-`SEAM_STIFFNESS` holds a gap of 3–5 mm at 1 cm spacing; sewing then stiffens the seams
-`SEAM_STIFFENING`-fold and settles again from where the garment is, at most `SEAM_ROUNDS`
-times, as a tailor pulls a stitch tight after the fabric has found its place."""
+`SEAM_STIFFNESS` holds a gap of 3–5 mm at 1 cm spacing; sewing then stiffens the seams (and
+the body's contact, which they pull the garment against) `SEAM_STIFFENING`-fold and settles
+again from where the garment is, at most `SEAM_ROUNDS` times, as a tailor pulls a stitch
+tight after the fabric has found its place."""
 
 SEAM_STIFFENING = 10.0
 SEAM_ROUNDS = 2
@@ -207,9 +208,13 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness)
     x, steps, stiffness = scene.positions, 0, seam_stiffness
     for tightening in range(SEAM_ROUNDS + 1):
-        if tightening:  # stiffer seams: the same arrays and arguments, so the same compiled solve
+        if tightening:
+            # The body's contact stiffens with the seams: a tighter seam pulls the garment
+            # harder against the body (parts of the dress sank 4 mm into it with the contact
+            # left as it was). Same arrays and arguments, so the same compiled solve.
             stiffness *= SEAM_STIFFENING
             scene = eqx.tree_at(lambda s: s.springs.stiffness, scene, SEAM_STIFFENING * scene.springs.stiffness)
+            scene = eqx.tree_at(lambda s: s.contact.stiffness, scene, SEAM_STIFFENING * scene.contact.stiffness)
         eq = settle(scene, fabric, x, max_steps=max_steps, throw=False, progress=progress, max_move=max_move)
         x, steps = eq.positions, steps + int(eq.steps)
         if not np.all(np.isfinite(np.asarray(x))):
