@@ -173,7 +173,7 @@ def test_gradient_through_a_sewn_sleeve_matches_finite_differences():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["shirt", "dress"])
 def test_shipped_garments_sew_onto_the_mannequin(name):
-    """The shirt and the dress at 3 cm (about two minutes each): they settle, nothing is NaN
+    """The shirt and the dress at 3 cm (about a minute each): they settle, nothing is NaN
     or inside the body, and the tightened seams are closed to `SEAM_TOLERANCE`."""
     sewn = G.sew(G.shipped(name), cj.named_fabrics()["cotton"], resolution=0.03)
     report = sewn.report()
