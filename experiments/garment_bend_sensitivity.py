@@ -41,11 +41,17 @@ PATTERNS = {"skirt": lambda: garment.shipped("skirt"), "flare": lambda: garment.
 
 
 def measure(sewn: garment.SewnGarment) -> dict:
-    """The fold-pattern-free figures of one sewn skirt."""
-    r = np.asarray(lab._shadow_radii(jnp.asarray(sewn.positions), jnp.asarray(sewn.mesh.cloth.faces), N_ANGLES))
-    return {"shadow_area_m2": float(0.5 * np.sum(r**2) * 2 * np.pi / N_ANGLES),
-            "shadow_quantiles_cm": [round(100 * float(q), 2) for q in np.asarray(shadow_quantiles(jnp.asarray(r)))],
-            "nodes": lab.count_nodes(r, smooth=NODE_SMOOTHING), "hem_height_m": float(sewn.positions[:, 2].min()),
+    """The fold-pattern-free figures of one sewn skirt (its shadow as `lab` measures a drape's)."""
+    n = sewn.mesh.n_particles
+    drape = cj.Drape(positions=jnp.asarray(sewn.positions), faces=jnp.asarray(sewn.mesh.cloth.faces),
+                     uv=jnp.asarray(sewn.mesh.cloth.uv), fabric=sewn.fabric, held=jnp.zeros(n, bool),
+                     steps=jnp.asarray(sewn.steps), residual=jnp.asarray(sewn.residual),
+                     converged=jnp.asarray(sewn.converged), kind="garment")
+    _, r = lab.shadow_profile(drape, N_ANGLES)
+    return {"shadow_area_m2": float(lab.shadow_area(drape, N_ANGLES)),
+            "shadow_quantiles_cm": [round(100 * float(q), 2) for q in np.asarray(shadow_quantiles(r))],
+            "nodes": lab.count_nodes(np.asarray(r), smooth=NODE_SMOOTHING),
+            "hem_height_m": float(sewn.positions[:, 2].min()),
             "newton_steps": int(sewn.steps), "seconds": round(float(sewn.seconds), 1)}
 
 

@@ -206,13 +206,12 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution)
     scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness)
-    x, steps, stiffness = scene.positions, 0, seam_stiffness
+    x, steps = scene.positions, 0
     for tightening in range(SEAM_ROUNDS + 1):
         if tightening:
             # The body's contact stiffens with the seams: a tighter seam pulls the garment
             # harder against the body (parts of the dress sank 4 mm into it with the contact
             # left as it was). Same arrays and arguments, so the same compiled solve.
-            stiffness *= SEAM_STIFFENING
             scene = eqx.tree_at(lambda s: s.springs.stiffness, scene, SEAM_STIFFENING * scene.springs.stiffness)
             scene = eqx.tree_at(lambda s: s.contact.stiffness, scene, SEAM_STIFFENING * scene.contact.stiffness)
         eq = settle(scene, fabric, x, max_steps=max_steps, throw=False, progress=progress, max_move=max_move)
@@ -228,4 +227,4 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
             break
     return SewnGarment(pattern.name, mesh, np.asarray(x), fabric, collider, np.asarray(skin.vertices),
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
-                       time.perf_counter() - start, stiffness)
+                       time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening)
