@@ -18,6 +18,7 @@ __version__ = "0.1.0"
 from . import garment, lab, mesh, sweep  # noqa: E402
 from .compiled import LRUJit, lru_jit  # noqa: E402
 from .constraints import limit_elongation  # noqa: E402
+from .collision import SelfCollision, crossings, point_triangle_distance  # noqa: E402
 from .contact import Capsule, Collider, Contact, GridSDF, Plane, Sphere, SupportDisc  # noqa: E402
 from .drape import Drape, load  # noqa: E402
 from .dynamics import SymplecticEuler, Trajectory, cloth_term, simulate, stable_time_step, total_energy, vector_field  # noqa: E402
@@ -31,7 +32,7 @@ from .solve import Equilibrium, settle  # noqa: E402
 __all__ = [
     "LRUJit", "lru_jit",
     "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "Capsule", "Cloth", "Collider", "Contact", "Drape",
-    "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "Sphere", "Springs", "StretchShear", "StructuredBending",
-    "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "garment", "lab", "limit_elongation", "load", "mesh",
-    "named_fabrics", "settle", "simulate", "stable_time_step", "sweep", "total_energy", "vector_field",
+    "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "SelfCollision", "Sphere", "Springs", "StretchShear", "StructuredBending",
+    "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "crossings", "garment", "lab", "limit_elongation", "load", "mesh",
+    "named_fabrics", "point_triangle_distance", "settle", "simulate", "stable_time_step", "sweep", "total_energy", "vector_field",
 ]

@@ -134,6 +134,8 @@ def _parser() -> argparse.ArgumentParser:
                          help="Newton steps at most in each settle (default 3000)")
     garment.add_argument("--seam-tolerance", type=float, default=None,
                          help="widest seam gap to leave, m: wider ones are tightened (default 0.001)")
+    garment.add_argument("--self-collision", type=number, default=None, metavar="THICKNESS",
+                         help="keep the garment's layers this far apart, m (e.g. 0.002); default: no self-collision")
     garment.set_defaults(handler=_cmd_garment)
 
     sweep = sub.add_parser("sweep", help="drape a grid of fabrics or specimens on all cores into one resumable file")
@@ -326,6 +328,9 @@ def _cmd_garment(args):
     tolerance = garment.SEAM_TOLERANCE if args.seam_tolerance is None else args.seam_tolerance
     if not 0 < tolerance < args.resolution:
         raise UsageError(f"--seam-tolerance must be a positive length below the resolution, m, got {tolerance}")
+    if args.self_collision is not None and not 0 < args.self_collision < args.resolution:
+        raise UsageError(f"--self-collision must be a positive thickness below the resolution, m, got "
+                         f"{args.self_collision}")
     if args.pattern in garment.SHIPPED:
         pattern = garment.shipped(args.pattern)
     elif Path(args.pattern).suffix.lower() == ".json":
@@ -340,13 +345,14 @@ def _cmd_garment(args):
           f"{describe(fabric)}", file=sys.stderr)
     progress = Progress(pattern.name)
     sewn = garment.sew(pattern, fabric, body=body, resolution=args.resolution, max_steps=args.max_steps,
-                       seam_tolerance=tolerance, progress=progress)
+                       seam_tolerance=tolerance, self_collision=args.self_collision, progress=progress)
     progress.done(sewn)
     paths = sewn.save(out)
     r = sewn.report()
     print(f"{pattern.name}: {r['particles']} particles, {r['newton_steps']} Newton steps in {r['seconds']:.0f} s; "
           f"largest seam gap {1e3 * r['largest_seam_gap_m']:.1f} mm; {100 * r['inside_2mm_fraction']:.2f} % of "
-          f"particles more than 2 mm inside the body; wrote {', '.join(str(p) for p in paths)}")
+          f"particles more than 2 mm inside the body; {r['layer_crossings']} edges through another layer; "
+          f"wrote {', '.join(str(p) for p in paths)}")
 
 
 def describe(fabric) -> str:

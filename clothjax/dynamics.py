@@ -33,6 +33,7 @@ def vector_field(t, y, args):
     """dy/dt for y = (x, v), (N, 3) each, m and m/s; args = (scene, fabric)."""
     scene, fabric = args
     x, v = y
+    scene = scene.with_contacts(x)
     # held particles get zero acceleration: 1/m masked to 0 (a multiply, where a select's
     # derivative is a second select); held masses are replaced first, so that a massless
     # held particle gives no 0·∞ in the derivative with respect to the density
@@ -185,4 +186,4 @@ def _store_all_steps(t1, dt, controller, max_steps, x) -> int | None:
 
 def total_energy(scene: Scene, fabric: Fabric, x: Float[Array, "N 3"], v: Float[Array, "N 3"]) -> Float[Array, ""]:
     """Kinetic + potential energy of a state, J."""
-    return 0.5 * jnp.sum(scene.mass(fabric)[:, None] * v**2) + scene.potential_energy(x, fabric)
+    return 0.5 * jnp.sum(scene.mass(fabric)[:, None] * v**2) + scene.with_contacts(x).potential_energy(x, fabric)

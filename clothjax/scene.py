@@ -19,6 +19,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .banded import BandedLayout, band_ordering
 from .bending import AbstractBending, Bending, StructuredBending
+from .collision import SelfCollision
 from .contact import Collider, Contact
 from .elements import AbstractSprings, StretchShear
 from .fabric import GRAVITY, Fabric
@@ -56,6 +57,7 @@ class Scene(eqx.Module):
         springs: explicit pair springs (seams, user springs, a classic mass-spring net) or
             None, in the layout that evaluates them fastest (`Springs.by_offset`).
         contact: colliders and penalty, or None.
+        self_collision: the repulsion between the cloth's own layers (`SelfCollision`), or None.
         gravity: (3,) gravitational acceleration, m/s² (lab scenes: (0, 0, −9.80665)).
         edges, edge_rest: (E, 2) mesh edges and their rest lengths (m), for strain limits.
         is_free: (N,) mask of the particles that move.
@@ -68,6 +70,7 @@ class Scene(eqx.Module):
     bending: AbstractBending | None
     springs: AbstractSprings | None
     contact: Contact | None
+    self_collision: SelfCollision | None
     gravity: Float[Array, "3"]
     edges: Int[Array, "E 2"]
     edge_rest: Float[Array, " E"]
@@ -97,6 +100,9 @@ class Scene(eqx.Module):
         ordering_uv: ArrayLike | None = None,
         solver: str = "auto",
         bending: str = "consistent",
+        self_collision: float | None = None,
+        self_collision_stiffness: float | None = None,
+        self_collision_margin: float | None = None,
     ) -> "Scene":
         """Build a scene from a flat pattern.
 
@@ -128,6 +134,13 @@ class Scene(eqx.Module):
                 "structured" (`StructuredBending`: the six-particle stencils, second-order
                 on structured grids and polar discs only, with factors 2–4× cheaper; the
                 lab scenes use it on their own structured meshes).
+            self_collision: the cloth's thickness h (m) to keep its layers apart by
+                (`SelfCollision`; the explicit springs' pairs count as joined: seams), or
+                None for none.
+            self_collision_stiffness: its penalty, N/m³ (default `contact_stiffness`).
+            self_collision_margin: how far beyond the thickness its candidate pairs reach,
+                m (default twice the thickness); `settle` moves no particle farther than
+                half of it in one Newton step.
         """
         if solver not in ("auto", "banded", "sparse"):
             raise ValueError(f"solver must be 'auto', 'banded' or 'sparse', got {solver!r}")
@@ -195,6 +208,12 @@ class Scene(eqx.Module):
 
         slots = lambda index: jnp.asarray(layout.element_slots(dofs(index)))
         contact = Contact(colliders, contact_stiffness, contact_margin) if colliders else None
+        if self_collision is not None:
+            self_collision = SelfCollision.build(
+                cloth.faces, positions, thickness=self_collision,
+                stiffness=contact_stiffness if self_collision_stiffness is None else self_collision_stiffness,
+                margin=self_collision_margin,
+                joined=None if springs is None else np.asarray(springs.pairs().index))
 
         if membrane:
             edges = cloth.edges()
@@ -210,6 +229,7 @@ class Scene(eqx.Module):
             bending=bending,
             springs=springs,
             contact=contact,
+            self_collision=self_collision,
             gravity=jnp.asarray(gravity, dtype=float).reshape(3),
             edges=jnp.asarray(edges),
             edge_rest=jnp.asarray(edge_rest),
@@ -218,7 +238,7 @@ class Scene(eqx.Module):
             stretch_shear_slots=None if stretch_shear is None else slots(stretch_shear.index),
             bending_slots=None if bending is None else _component_slots(layout, position_of, bending_pairs),
             springs_slots=None if springs is None else slots(springs.index),
-            contact_slots=None if contact is None else slots(free[:, None]),
+            contact_slots=None if contact is None and self_collision is None else slots(free[:, None]),
             diagonal_slots=jnp.asarray(layout.diagonal_slots()),
         )
 
@@ -242,6 +262,13 @@ class Scene(eqx.Module):
         """All particle positions from the free ones (held particles at their positions)."""
         return self.positions.at[self.free].set(q)
 
+    def with_contacts(self, x: Float[Array, "N 3"]) -> "Scene":
+        """The scene with its self-collision candidates found at positions x (itself when it
+        has no self-collision): call before evaluating energies or forces near x."""
+        if self.self_collision is None:
+            return self
+        return eqx.tree_at(lambda s: s.self_collision, self, self.self_collision.with_candidates(x))
+
     def mass(self, fabric: Fabric) -> Float[Array, " N"]:
         """Particle masses, kg."""
         return fabric.density * self.area
@@ -255,6 +282,8 @@ class Scene(eqx.Module):
                 e = e + elements.energy(x, fabric)
         if self.contact is not None:
             e = e + self.contact.energy(x, self.area)
+        if self.self_collision is not None:
+            e = e + self.self_collision.energy(x, self.area)
         return e
 
     def potential_energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
@@ -289,6 +318,9 @@ class Scene(eqx.Module):
             flat = flat.at[self.springs_slots].add(self.springs.tangent_stiffness(x, fabric))
         if self.contact is not None:
             flat = flat.at[self.contact_slots].add(self.contact.tangent_stiffness(x[self.free], self.area[self.free]))
+        if self.self_collision is not None:
+            blocks = self.self_collision.tangent_stiffness(x, self.area)
+            flat = flat.at[self.contact_slots].add(blocks[self.free])
         # Without the barrier XLA fuses the scatter into every consumer of the blocks and
         # recomputes it there (20× slower factorisation).
         return jax.lax.optimization_barrier(flat)

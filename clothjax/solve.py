@@ -12,7 +12,9 @@ particles by a damped, inexact Newton method:
 - a line search sets the step length (backtracking, or doubling while the energy falls);
   the damping μ, like the mass term M/Δt² of an implicit Euler step, takes short,
   dynamics-like steps from the start shape and shrinks ten-fold after every full step;
-- a factor is reused for the next step while steps are full and well predicted.
+- a factor is reused for the next step while steps are full and well predicted;
+- with self-collision (`clothjax.SelfCollision`) its candidate pairs are found again
+  before every step, and no particle moves more than half their margin in one step.
 
 Explicit time stepping would need 10⁵+ steps to settle a stiff fabric; this takes tens to a
 few hundred Newton steps (Cusick folds form on the way).
@@ -149,13 +151,16 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
     `reuse` steps have been taken. Factorisations dominate the cost; gradients, Hessian–
     vector products and energies are cheap next to them.
     """
+    scene = scene.with_contacts(scene.expand(q0))
+    if scene.self_collision is not None:
+        # no pair outside the candidates found before a step can come into contact in it
+        limit = scene.self_collision.max_step
+        max_move = limit if max_move is None else min(max_move, limit)
     params = (scene, fabric)
     layout = scene.layout
     mdiag = jnp.repeat(scene.mass(fabric)[scene.free], 3).reshape(q0.shape)
     atol = _force_tolerance(scene, fabric, rtol)
     value_and_grad = jax.value_and_grad(_free_energy)
-    grad = lambda y: jax.grad(_free_energy)(y, params)
-    energy = lambda y: _free_energy(y, params)
 
     e0, g0 = value_and_grad(q0, params)
     # First steps like implicit-Euler steps of a falling cloth: damping μ ~ g / (spacing/10).
@@ -171,6 +176,10 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
 
         def body(c):
             q, e, g, mu, step, k, _, _ = c
+            # the self-collision candidates around q (the energy near q does not depend on them)
+            params = (scene.with_contacts(scene.expand(q)), fabric)
+            grad = lambda y: jax.grad(_free_energy)(y, params)
+            energy = lambda y: _free_energy(y, params)
             hvp = lambda d: jax.jvp(grad, (q,), (d,))[1] + mu * mdiag * d
             dq = _pcg(hvp, precondition, -g, cg_steps)
             dq = jnp.where(jnp.all(jnp.isfinite(dq)), dq, 0.0)
@@ -234,7 +243,8 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
 
     def body(state):
         q, e, g, mu, step, _ = state
-        stiffness = scene.tangent_stiffness(scene.expand(q), fabric, constant)
+        x = scene.expand(q)
+        stiffness = scene.with_contacts(x).tangent_stiffness(x, fabric, constant)
         factor = layout.factorise(stiffness.at[scene.diagonal_slots].add(mu * mdiag.reshape(-1)))
         return lax.cond(
             factor.ok,
@@ -280,6 +290,8 @@ def _implicit_fwd(perturbed, params, q_star):
 @_implicit.def_bwd
 def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     scene, fabric = params
+    scene = scene.with_contacts(scene.expand(q_star))
+    params = (scene, fabric)  # the same tree, with the candidates of q*
     grad_q = jax.grad(_free_energy)
     stiffness = scene.tangent_stiffness(scene.expand(q_star), fabric)
     factor = scene.layout.factorise(stiffness)

@@ -218,6 +218,32 @@ def test_two_panels_sew_into_a_tube(cotton):
     assert ConvexHull(section).area == pytest.approx(2 * w, rel=0.05)  # a 2D hull's "area" is its perimeter
 
 
+def test_a_sewn_tube_pressed_flat_keeps_its_layers_apart(cotton):
+    """The tube above with its back panel held and gravity pulling the front onto it: with
+    self-collision the front comes to rest one thickness from the back and no mesh edge
+    pierces a layer; without, the front sags through the back."""
+    w, h, gap, thickness = 0.2, 0.1, 0.06, 2e-3
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    front = rectangle_panel(w, h, rotation=turn, translation=(0.0, -gap / 2, 0.0))
+    back = rectangle_panel(w, h, rotation=turn, translation=(0.0, gap / 2, 0.0))
+    seams = (G.Stitch(G.SeamSide("front", 1), G.SeamSide("back", 1), reverse=False),
+             G.Stitch(G.SeamSide("front", 3), G.SeamSide("back", 3), reverse=False))
+    m = G.mesh_pattern(G.Pattern({"front": front, "back": back}, seams), 0.02)
+    held, towards_back = m.panel == 1, (0.0, 9.80665, 0.0)
+    middle = (m.panel == 0) & (np.abs(m.cloth.uv[:, 0] - w / 2) < 0.04)
+    layers = {}
+    for self_collision in (thickness, None):
+        scene = G.garment_scene(m, gravity=towards_back, held=held, seam_stiffness=1e5, self_collision=self_collision)
+        layers[self_collision] = np.asarray(cj.settle(scene, cotton, max_steps=1500).positions)
+    x = layers[thickness]
+    assert m.seam_gaps(x).max() < 1e-3
+    assert np.all(x[middle, 1] < gap / 2) and np.all(x[middle, 1] > gap / 2 - 1.2 * thickness)
+    sewn = np.isin(np.arange(m.n_particles), m.seams)
+    assert np.all(x[(m.panel == 0) & ~sewn, 1] < gap / 2)  # all of the front on its side of the back
+    assert len(cj.crossings(x, m.cloth.faces, m.seams)) == 0
+    assert np.any(layers[None][middle, 1] > gap / 2 + thickness)  # without: through the back panel
+
+
 def test_a_dart_closes_and_shapes_the_panel(cotton):
     """A 20 × 15 cm panel with a 4 cm-wide, 8 cm-deep dart cut into its top edge: sewing the
     legs closes the wedge, and the panel bulges out of its plane (a cone at the tip). Flat is

@@ -95,6 +95,8 @@ def test_unknown_shipped_garment():
     (["garment", "skirt", "--out", "{d}", "--body", "{d}/closed.obj", "--body-units", "cm"], "tall: check its units"),
     (["garment", "skirt", "--out", "{d}", "--bend=-1"], "Fabric.bend must be positive"),
     (["garment", "skirt", "--out", "{d}", "--seam-tolerance", "0.02"], "--seam-tolerance must be a positive length"),
+    (["garment", "skirt", "--out", "{d}", "--self-collision", "0"], "--self-collision must be a positive thickness"),
+    (["garment", "skirt", "--out", "{d}", "--self-collision", "nan"], "--self-collision must be a positive thickness"),
 ])
 def test_garment_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match):
     import trimesh

@@ -18,6 +18,7 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from ..collision import crossings
 from ..elements import Springs
 from ..fabric import GRAVITY
 from ..scene import Scene
@@ -114,6 +115,11 @@ class SewnGarment:
         """(S,) distance between the two particles of each seam pair, m."""
         return self.mesh.seam_gaps(self.positions)
 
+    def layer_crossings(self) -> int:
+        """How many mesh edges pierce a triangle of the garment that does not touch them
+        (a seam's two particles count as one point)."""
+        return int(len(crossings(self.positions, self.mesh.cloth.faces, self.mesh.seams)))
+
     def depth_inside(self) -> np.ndarray:
         """(N,) how deep each particle is inside the body, m (0 outside)."""
         import jax.numpy as jnp
@@ -123,10 +129,12 @@ class SewnGarment:
 
     def report(self) -> dict:
         """The quality figures: largest seam gap (m), share of particles more than 2 mm
-        inside the body, particles, Newton steps, seconds."""
+        inside the body, mesh edges that pierce a layer of the garment (`crossings`: 0 when
+        no layer passes through another), particles, Newton steps, seconds."""
         gaps = self.seam_gaps()
         return {"particles": int(self.mesh.n_particles), "largest_seam_gap_m": float(gaps.max()) if len(gaps) else 0.0,
                 "inside_2mm_fraction": float(np.mean(self.depth_inside() > 2e-3)),
+                "layer_crossings": self.layer_crossings(),
                 "newton_steps": int(self.steps), "converged": bool(self.converged), "seconds": float(self.seconds),
                 "seam_stiffness_N_per_m2": float(self.seam_stiffness)}
 
@@ -173,7 +181,7 @@ class SewnGarment:
 
 def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_stiffness: float = SEAM_STIFFNESS,
         seam_tolerance: float = SEAM_TOLERANCE, max_steps: int = 3000, max_move: float | None = MAX_MOVE,
-        progress=None) -> SewnGarment:
+        self_collision: float | None = None, progress=None) -> SewnGarment:
     """Sew a pattern onto a body and drape it: the seed paper's 2D → 3D step in one solve.
 
     The panels start flat where the pattern places them; the seams' zero-length springs
@@ -192,6 +200,9 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         max_move: the farthest a particle moves in one Newton step, m (`settle`'s): the seams
             pull with hundreds of newtons at first, and unchecked steps carry panels
             through the arms and torso.
+        self_collision: the fabric's thickness (m) to keep the garment's layers apart by
+            (`clothjax.SelfCollision`, its candidates reaching 2 × max_move beyond it), or
+            None for none.
         progress: optional callback(step, residual_N, energy_J, damping).
 
     Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
@@ -205,7 +216,9 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     start = time.perf_counter()
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution)
-    scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness)
+    layers = {} if self_collision is None else dict(
+        self_collision=self_collision, self_collision_margin=2.0 * (max_move or MAX_MOVE))
+    scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness, **layers)
     x, steps = scene.positions, 0
     for tightening in range(SEAM_ROUNDS + 1):
         if tightening:

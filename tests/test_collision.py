@@ -1,0 +1,129 @@
+"""Self-collision: the point–triangle distance, the candidate search, layers kept apart in
+`settle` and `simulate`, the gradient through the contact, and the crossing check."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import clothjax as cj
+from clothjax.collision import _Neighbourhood, _search
+
+THICKNESS = 2e-3
+
+
+def test_point_triangle_distance_is_the_distance_to_the_closest_point():
+    rng = np.random.default_rng(0)
+    tri = rng.normal(size=(200, 3, 3))
+    p = rng.normal(size=(200, 3)) * 2
+    # the triangle sampled densely in barycentric coordinates
+    s = np.linspace(0, 1, 201)
+    u, v = np.meshgrid(s, s)
+    keep = u + v <= 1
+    u, v = u[keep], v[keep]
+    samples = tri[:, None, 0] + u[None, :, None] * (tri[:, None, 1] - tri[:, None, 0]) \
+        + v[None, :, None] * (tri[:, None, 2] - tri[:, None, 0])
+    brute = np.linalg.norm(samples - p[:, None], axis=-1).min(1)
+    d_np = cj.point_triangle_distance(p, tri[:, 0], tri[:, 1], tri[:, 2], xp=np)
+    d_jax = np.asarray(cj.point_triangle_distance(jnp.asarray(p), *(jnp.asarray(tri[:, k]) for k in range(3))))
+    np.testing.assert_allclose(d_np, d_jax, rtol=1e-12)
+    assert np.all(d_np <= brute + 1e-12)  # never farther than a point of the triangle
+    assert np.all(brute - d_np <= 0.02 * np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1).max())
+
+
+def _crumpled(spacing=0.02):
+    """A 20 cm square crumpled by a smooth random field: many near-contacts."""
+    cloth = cj.mesh.rectangle(0.2, 0.2, spacing)
+    u, v = cloth.uv[:, 0], cloth.uv[:, 1]
+    x = np.stack([u * 0.3 + 0.02 * np.sin(40 * v), v * 0.3, 0.03 * np.sin(60 * u) * np.cos(30 * v)], 1)
+    return cloth, x
+
+
+def test_candidates_are_every_pair_within_the_radius_outside_the_neighbourhood():
+    cloth, x = _crumpled()
+    faces = np.asarray(cloth.faces)
+    seams = np.array([[0, len(x) - 1]])  # a seam joining two corners
+    hood = _Neighbourhood(faces, len(x), seams)
+    radius = 0.012
+    got = _search(hood, x, radius, capacity=100_000)
+    got = {tuple(r[:2]) for r in got[got[:, 0] >= 0]}
+    n, f = len(x), len(faces)
+    p, t = np.meshgrid(np.arange(n), np.arange(f), indexing="ij")
+    p, t = p.ravel(), t.ravel()
+    d = cj.point_triangle_distance(x[p], x[faces[t, 0]], x[faces[t, 1]], x[faces[t, 2]], xp=np)
+    excluded = np.isin(p * f + t, hood.excluded)
+    want = {(a, b) for a, b in zip(p[(d < radius) & ~excluded], t[(d < radius) & ~excluded])}
+    assert got == want and len(want) > 100
+    # a particle's own triangles, its neighbours' and its seam partner's are never candidates
+    assert not any(a in faces[b] for a, b in got)
+    assert all(b not in np.nonzero((faces == n - 1).any(1))[0] for a, b in got if a == 0)
+    # too many: the closest are kept
+    few = _search(hood, x, radius, capacity=50)
+    assert (few[:, 0] >= 0).all() and {tuple(r[:2]) for r in few} <= want
+
+
+def _two_sheets(spacing=0.02, drop=0.01):
+    """A 10 cm square `drop` above a held 20 cm square, over a ground 5 cm below: one cloth."""
+    a, b = cj.mesh.rectangle(0.2, 0.2, spacing), cj.mesh.rectangle(0.1, 0.1, spacing)
+    cloth = cj.Cloth(np.concatenate([a.uv, b.uv + 1.0]), np.concatenate([a.faces, b.faces + a.n_particles]))
+    x = np.zeros((cloth.n_particles, 3))
+    x[: a.n_particles, :2], x[a.n_particles:, :2], x[a.n_particles:, 2] = a.uv, b.uv + 0.05, drop
+    return cloth, x, np.arange(cloth.n_particles) < a.n_particles
+
+
+@pytest.fixture(scope="module")
+def stacked():
+    cloth, x, held = _two_sheets()
+    ground = (cj.Plane((0.0, 0.0, -0.05)),)
+    scene = cj.Scene.build(cloth, positions=x, held=held, colliders=ground, self_collision=THICKNESS)
+    return cloth, scene, cj.named_fabrics()["cotton"], held
+
+
+def test_a_falling_sheet_rests_on_the_held_one_instead_of_passing_through(stacked):
+    cloth, scene, cotton, held = stacked
+    drape = cj.settle(scene, cotton)
+    z = np.asarray(drape.positions[~held, 2])
+    # kept the thickness apart (the barrier gives a little under the sheet's weight)
+    assert 0.9 * THICKNESS < z.min() and z.max() < THICKNESS
+    assert len(cj.crossings(drape.positions, cloth.faces)) == 0
+    # without self-collision the same sheet falls through to the ground
+    bare = cj.Scene.build(cloth, positions=np.asarray(scene.positions), held=held, colliders=scene.contact.colliders)
+    z_bare = np.asarray(cj.settle(bare, cotton).positions[~held, 2])
+    assert z_bare.max() < -0.04
+    x_through = np.asarray(scene.positions).copy()
+    x_through[~held, 2] = z_bare
+    assert len(cj.crossings(x_through, cloth.faces)) == 0  # fallen clear through: no edge pierces
+    x_through[~held, 2] = np.where(np.arange((~held).sum()) % 2 == 0, 0.005, -0.005)
+    assert len(cj.crossings(x_through, cloth.faces)) > 0  # half way through: edges pierce the sheet
+
+
+def test_the_implicit_gradient_through_the_self_contact_matches_finite_differences(stacked):
+    cloth, scene, cotton, held = stacked
+    base = cj.settle(scene, cotton).positions
+    height = lambda d: jnp.mean(cj.settle(scene, cotton.replace(density=d), base).positions[~held, 2])
+    g = float(jax.grad(height)(cotton.density))
+    h = 1e-3 * float(cotton.density)
+    fd = (float(height(cotton.density + h)) - float(height(cotton.density - h))) / (2 * h)
+    assert g < 0 and abs(g - fd) <= 0.02 * abs(fd)
+
+
+def test_a_simulated_drop_does_not_pass_through():
+    import diffrax
+
+    cloth, x, held = _two_sheets(drop=0.01)
+    scene = cj.Scene.build(cloth, positions=x, held=held, self_collision=THICKNESS)
+    cotton = cj.named_fabrics()["cotton"]
+    v0 = np.where(held[:, None], 0.0, np.array([0.0, 0.0, -0.5]))  # thrown down at 0.5 m/s
+    dt = 0.5 * float(cj.stable_time_step(scene, cotton))
+    ts = np.linspace(0.0, 0.06, 31)
+    traj = cj.simulate(scene, cotton, float(ts[-1]), dt=dt, v0=v0, saveat=diffrax.SaveAt(ts=ts))
+    z = np.asarray(traj.positions)[:, ~held, 2]  # (frames, particles)
+    assert z.min() > 0.0  # never through the held sheet
+    assert z.mean(1).min() < 2 * THICKNESS  # and it did reach it
+
+
+def test_bad_thickness_is_refused():
+    cloth, x, held = _two_sheets()
+    for bad in (0.0, -1e-3, float("nan")):
+        with pytest.raises(ValueError, match="thickness"):
+            cj.Scene.build(cloth, positions=x, held=held, self_collision=bad)
