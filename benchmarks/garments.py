@@ -2,13 +2,15 @@
 
     python benchmarks/garments.py                          # shipped garments + GarmentCode's, 1 cm
     python benchmarks/garments.py --resolution 0.02 --only skirt shirt
+    python benchmarks/garments.py --only shirt --self-collision 0.002
 
 Each garment is sewn by the `clothjax garment` command in a new process, so its wall time
 includes starting Python, meshing, the mannequin, compiling and writing the files (the
 issue's goal: ≤ 60 s at 1 cm, compilation included). From the written .h5: the largest
 seam gap (goal ≤ 3 mm), the share of particles more than 2 mm inside the body (goal
-< 0.1 %), whether any position is NaN, and the Newton steps. Self-collision is not
-modelled yet, so layers passing through each other are not measured.
+< 0.1 %), whether any position is NaN, the Newton steps, and the mesh edges that pierce
+another layer of the garment (`layer_crossings`, goal 0). `--self-collision THICKNESS` sews
+with the layers kept that far apart (`clothjax garment --self-collision`).
 
 Garments: the shipped skirt, shirt and dress, and GarmentCode's own flare skirt and
 pencil dress (`tests/data/garmentcode/`, unmodified copies from its repository).
@@ -34,15 +36,17 @@ GARMENTS = {"skirt": "skirt", "shirt": "shirt", "dress": "dress",
             "gc_pencil_dress": str(DATA / "dress_pencil_specification.json")}
 
 
-def sew(name: str, pattern: str, resolution: float) -> dict:
+def sew(name: str, pattern: str, resolution: float, self_collision: float | None = None) -> dict:
     from clothjax.garment import Mannequin
 
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
+        layers = [] if self_collision is None else ["--self-collision", str(self_collision)]
         proc = subprocess.run([sys.executable, "-m", "clothjax.cli", "garment", pattern, "--resolution",
-                               str(resolution), "--out", out], capture_output=True, text=True)
+                               str(resolution), "--out", out, *layers], capture_output=True, text=True)
         wall = time.perf_counter() - start
-        record = {"garment": name, "resolution_m": resolution, "wall_s": round(wall, 1), "exit": proc.returncode}
+        record = {"garment": name, "resolution_m": resolution, "self_collision_m": self_collision,
+                  "wall_s": round(wall, 1), "exit": proc.returncode}
         if proc.returncode != 0:
             record["error"] = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
             return record
@@ -55,7 +59,8 @@ def sew(name: str, pattern: str, resolution: float) -> dict:
     record.update(particles=len(x), newton_steps=int(solver["newton_steps"]), solve_s=round(float(solver["seconds"]), 1),
                   largest_seam_gap_mm=round(1e3 * float(gaps.max()), 2),
                   inside_2mm_percent=round(100 * float(np.mean(depth > 2e-3)), 3),
-                  deepest_mm=round(1e3 * float(depth.max()), 2), nan=bool(np.isnan(x).any()))
+                  deepest_mm=round(1e3 * float(depth.max()), 2), layer_crossings=int(solver["layer_crossings"]),
+                  nan=bool(np.isnan(x).any()))
     return record
 
 
@@ -63,9 +68,10 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--resolution", type=float, default=0.01)
     p.add_argument("--only", nargs="*", choices=list(GARMENTS))
+    p.add_argument("--self-collision", type=float, metavar="THICKNESS", help="keep the layers this far apart, m")
     args = p.parse_args()
     for name in args.only or GARMENTS:
-        print(json.dumps(sew(name, GARMENTS[name], args.resolution)), flush=True)
+        print(json.dumps(sew(name, GARMENTS[name], args.resolution, args.self_collision)), flush=True)
 
 
 if __name__ == "__main__":

@@ -86,17 +86,24 @@ def barrier(r):
 
 class _Neighbourhood:
     """Host-side data of the search: the faces, and the (particle, face) pairs that never
-    count (sorted keys particle · F + face)."""
+    count (sorted keys particle · F + face): the triangles touching the particles within
+    `rings` edges of it across the cloth, seams included (seam partners are one point)."""
 
-    def __init__(self, faces: np.ndarray, n_particles: int, joined: np.ndarray):
+    def __init__(self, faces: np.ndarray, n_particles: int, joined: np.ndarray, rings: int = 1):
         self.faces = faces
         n, f = n_particles, len(faces)
-        rows = np.repeat(np.arange(f), 3)
-        incidence = sp.csr_matrix((np.ones(3 * f), (faces.reshape(-1), rows)), shape=(n, f))
-        edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]], joined.reshape(-1, 2)])
-        adjacency = sp.csr_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
-        adjacency = adjacency + adjacency.T + sp.identity(n, format="csr")
-        near = (adjacency @ incidence).tocoo()
+        incidence = sp.csr_matrix((np.ones(3 * f), (faces.reshape(-1), np.repeat(np.arange(f), 3))), shape=(n, f))
+        one = lambda e: sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        identity = sp.identity(n, format="csr")
+        edges = one(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]))
+        seams = one(joined.reshape(-1, 2))
+        same = identity + seams + seams.T
+        same = same @ same  # where three seams meet, a point has partners' partners
+        step = same @ (identity + edges + edges.T) @ same  # one edge across the sewn cloth
+        near = identity
+        for _ in range(max(rings, 1)):
+            near = (near @ step).astype(bool).astype(np.float64)
+        near = (near @ incidence).tocoo()
         self.excluded = np.unique(near.row.astype(np.int64) * f + near.col)
 
 
@@ -123,7 +130,7 @@ class SelfCollision(eqx.Module):
 
     @classmethod
     def build(cls, faces: ArrayLike, positions: ArrayLike, *, thickness: float, stiffness: float = 1e6,
-              margin: float | None = None, joined: ArrayLike | None = None,
+              margin: float | None = None, joined: ArrayLike | None = None, uv: ArrayLike | None = None,
               capacity: int | None = None) -> "SelfCollision":
         """Self-collision of a cloth with these triangles, its candidates found at `positions`.
 
@@ -136,7 +143,12 @@ class SelfCollision(eqx.Module):
             margin: search radius beyond h, m (default 2 h).
             joined: (S, 2) particle pairs that are one point of the cloth (seams): their
                 triangles are each other's neighbourhood.
-            capacity: the most candidate pairs kept (default 8 per particle); beyond it the
+            uv: (N, 2) material coordinates, m: with them a particle's neighbourhood
+                reaches as many edges across the cloth as span the search radius h +
+                margin (at least one), so that the cloth near a particle, which the
+                search would find at every step, is never a candidate; a fold tighter
+                than that is left to the bending.
+            capacity: the most candidate pairs kept (default 4 per particle); beyond it the
                 closest are kept.
         """
         if not (isinstance(thickness, (int, float)) and math.isfinite(thickness) and thickness > 0):
@@ -149,8 +161,13 @@ class SelfCollision(eqx.Module):
         faces = np.asarray(faces, np.int64)
         positions = np.asarray(positions, np.float64)
         joined = np.zeros((0, 2), np.int64) if joined is None else np.asarray(joined, np.int64).reshape(-1, 2)
-        capacity = 8 * len(positions) if capacity is None else int(capacity)
-        neighbourhood = _Neighbourhood(faces, len(positions), joined)
+        capacity = 4 * len(positions) if capacity is None else int(capacity)
+        rings = 1
+        if uv is not None:
+            uv = np.asarray(uv, np.float64)
+            edge = np.linalg.norm(uv[faces] - uv[np.roll(faces, 1, axis=1)], axis=-1)
+            rings = max(1, math.ceil((thickness + margin) / np.median(edge)))
+        neighbourhood = _Neighbourhood(faces, len(positions), joined, rings)
         pairs = _search(neighbourhood, positions, thickness + margin, capacity)
         return cls(jnp.asarray(faces, jnp.int32), jnp.asarray(stiffness, dtype=float), jnp.asarray(pairs),
                    float(thickness), margin, neighbourhood)

@@ -213,7 +213,7 @@ class Scene(eqx.Module):
                 cloth.faces, positions, thickness=self_collision,
                 stiffness=contact_stiffness if self_collision_stiffness is None else self_collision_stiffness,
                 margin=self_collision_margin,
-                joined=None if springs is None else np.asarray(springs.pairs().index))
+                joined=None if springs is None else np.asarray(springs.pairs().index), uv=cloth.uv)
 
         if membrane:
             edges = cloth.edges()

@@ -62,6 +62,25 @@ def test_candidates_are_every_pair_within_the_radius_outside_the_neighbourhood()
     assert (few[:, 0] >= 0).all() and {tuple(r[:2]) for r in few} <= want
 
 
+def test_the_cloth_near_a_particle_is_never_its_candidate_but_a_folded_layer_is():
+    cloth = cj.mesh.rectangle(0.2, 0.1, 0.01)
+    flat = np.concatenate([cloth.uv, np.zeros((cloth.n_particles, 1))], 1)
+    build = lambda x, **kw: cj.SelfCollision.build(cloth.faces, x, thickness=0.002, margin=0.02, **kw)
+    assert (np.asarray(build(flat, uv=cloth.uv).pairs)[:, 0] < 0).all()
+    assert (np.asarray(build(flat).pairs)[:, 0] >= 0).sum() > 0  # one ring is not the 2.2 cm searched
+    # folded in half at u = 0.1, the halves 5 mm apart: each half's particles see the other half
+    u = cloth.uv[:, 0]
+    folded = np.where((u > 0.1)[:, None], np.stack([0.2 - u, cloth.uv[:, 1], np.full_like(u, 0.005)], 1), flat)
+    pairs = np.asarray(build(folded, uv=cloth.uv).pairs)
+    pairs = pairs[pairs[:, 0] >= 0]
+    faces = np.asarray(cloth.faces)
+    lower = u[pairs[:, 0]] < 0.1
+    upper_face = u[faces[pairs[:, 1]]].mean(1) > 0.1
+    assert len(pairs) > 100 and np.all(lower == upper_face)  # only across the fold
+    side = pairs[:, 2]  # the side of its triangle each particle is on: one for each half
+    assert set(side[lower]) == {side[lower][0]} and set(side[~lower]) == {side[lower][0]}
+
+
 def _two_sheets(spacing=0.02, drop=0.01):
     """A 10 cm square `drop` above a held 20 cm square, over a ground 5 cm below: one cloth."""
     a, b = cj.mesh.rectangle(0.2, 0.2, spacing), cj.mesh.rectangle(0.1, 0.1, spacing)
