@@ -77,6 +77,13 @@ def point_triangle_distance(p, a, b, c, xp=jnp):
     return xp.where(inside, xp.abs(height), edge)
 
 
+def _signed_gap(p, a, b, c, side):
+    """The distance from p to the triangle abc, m, signed over its face by `side` (±1: the
+    side of the plane p is expected on)."""
+    inside, height, edge = _point_triangle(p, a, b, c)
+    return jnp.where(inside, side * height, edge)
+
+
 def barrier(r):
     """IPC's log barrier, −(r − 1)² ln r for 0 < r < 1, 0 beyond, +∞ at r ≤ 0 (C² at r = 1)."""
     safe = jnp.where((r > 0) & (r < 1), r, 0.5)
@@ -194,10 +201,9 @@ class SelfCollision(eqx.Module):
     def _gaps(self, x, pairs):
         """(C,) each candidate's distance to its triangle, m, counted negative when it has
         gone through the triangle to the other side since the candidates were found."""
-        p, f, side = jnp.maximum(pairs[:, 0], 0), jnp.maximum(pairs[:, 1], 0), pairs[:, 2]
+        p, f = jnp.maximum(pairs[:, 0], 0), jnp.maximum(pairs[:, 1], 0)
         corners = x[self.faces[f]]
-        inside, height, edge = _point_triangle(x[p], corners[:, 0], corners[:, 1], corners[:, 2])
-        return jnp.where(inside, side * height, edge)
+        return _signed_gap(x[p], corners[:, 0], corners[:, 1], corners[:, 2], pairs[:, 2])
 
     def _pair_energies(self, x, area):
         used = self.pairs[:, 0] >= 0
@@ -218,8 +224,8 @@ class SelfCollision(eqx.Module):
 
         def blocks(pair, a_p):
             ids = jnp.concatenate([jnp.maximum(pair[0], 0)[None], self.faces[jnp.maximum(pair[1], 0)]])  # (4,)
-            gap = lambda y: self._gaps(jnp.zeros_like(x).at[ids].set(y), pair[None])[0]
-            s, g = jax.value_and_grad(gap)(x[ids])  # (4, 3)
+            gap = lambda y: _signed_gap(y[0], y[1], y[2], y[3], pair[2])
+            s, g = jax.value_and_grad(gap)(x[ids])  # (4, 3): the particle and its triangle's corners
             phi = lambda s: 0.5 * self.stiffness * h**2 * a_p * barrier(s / h)
             k = jax.grad(jax.grad(phi))(s)
             k = jnp.where((pair[0] >= 0) & jnp.isfinite(k), k, 0.0)

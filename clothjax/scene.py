@@ -57,7 +57,7 @@ class Scene(eqx.Module):
         springs: explicit pair springs (seams, user springs, a classic mass-spring net) or
             None, in the layout that evaluates them fastest (`Springs.by_offset`).
         contact: colliders and penalty, or None.
-        self_collision: the repulsion between the cloth's own layers (`SelfCollision`), or None.
+        self_collision: the barrier between the cloth's own layers (`SelfCollision`), or None.
         gravity: (3,) gravitational acceleration, m/s² (lab scenes: (0, 0, −9.80665)).
         edges, edge_rest: (E, 2) mesh edges and their rest lengths (m), for strain limits.
         is_free: (N,) mask of the particles that move.
@@ -137,7 +137,7 @@ class Scene(eqx.Module):
             self_collision: the cloth's thickness h (m) to keep its layers apart by
                 (`SelfCollision`; the explicit springs' pairs count as joined: seams), or
                 None for none.
-            self_collision_stiffness: its penalty, N/m³ (default `contact_stiffness`).
+            self_collision_stiffness: its barrier's stiffness k, N/m³ (default `contact_stiffness`).
             self_collision_margin: how far beyond the thickness its candidate pairs reach,
                 m (default twice the thickness); `settle` moves no particle farther than
                 half of it in one Newton step.
