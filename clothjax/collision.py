@@ -206,10 +206,10 @@ class SelfCollision(eqx.Module):
         return _signed_gap(x[p], corners[:, 0], corners[:, 1], corners[:, 2], pairs[:, 2])
 
     def _pair_energies(self, x, area):
-        used = self.pairs[:, 0] >= 0
-        e = 0.5 * self.stiffness * self.thickness**2 * area[jnp.maximum(self.pairs[:, 0], 0)] \
-            * barrier(self._gaps(x, self.pairs) / self.thickness)
-        return jnp.where(used, e, 0.0)
+        # unused slots read as far apart before the barrier: an infinite value masked after
+        # it would still give NaN derivatives (with respect to k, h or the areas)
+        r = jnp.where(self.pairs[:, 0] >= 0, self._gaps(x, self.pairs) / self.thickness, 2.0)
+        return 0.5 * self.stiffness * self.thickness**2 * area[jnp.maximum(self.pairs[:, 0], 0)] * barrier(r)
 
     def energy(self, x: Float[Array, "N 3"], area: Float[Array, " N"]) -> Float[Array, ""]:
         """Barrier energy, J, for particles of rest area `area` (m²): +∞ once a particle has
@@ -226,6 +226,7 @@ class SelfCollision(eqx.Module):
             ids = jnp.concatenate([jnp.maximum(pair[0], 0)[None], self.faces[jnp.maximum(pair[1], 0)]])  # (4,)
             gap = lambda y: _signed_gap(y[0], y[1], y[2], y[3], pair[2])
             s, g = jax.value_and_grad(gap)(x[ids])  # (4, 3): the particle and its triangle's corners
+            s = jnp.where(pair[0] >= 0, s, 2.0 * h)
             phi = lambda s: 0.5 * self.stiffness * h**2 * a_p * barrier(s / h)
             k = jax.grad(jax.grad(phi))(s)
             k = jnp.where((pair[0] >= 0) & jnp.isfinite(k), k, 0.0)

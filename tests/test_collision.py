@@ -124,6 +124,15 @@ def test_the_implicit_gradient_through_the_self_contact_matches_finite_differenc
     h = 1e-3 * float(cotton.density)
     fd = (float(height(cotton.density + h)) - float(height(cotton.density - h))) / (2 * h)
     assert g < 0 and abs(g - fd) <= 0.02 * abs(fd)
+    # and finite with respect to the scene's own leaves (the barrier's stiffness, the areas)
+    import equinox as eqx
+
+    def height_of(scene):
+        return jnp.mean(cj.settle(scene, cotton, base, max_steps=0).positions[~held, 2])
+
+    grads = eqx.filter_grad(height_of)(scene)
+    assert np.isfinite(float(grads.self_collision.stiffness)) and np.all(np.isfinite(np.asarray(grads.area)))
+    assert float(grads.self_collision.stiffness) > 0  # a stiffer barrier holds the sheet higher
 
 
 def test_a_simulated_drop_does_not_pass_through():
