@@ -15,9 +15,10 @@ the barrier does not depend on the mesh resolution. β grows without bound as a 
 nears a triangle, and the distance over the triangle's face is signed by the side the
 particle was on when the candidates were found: a particle that has gone through has
 s < 0 and infinite energy, so the Newton solver's line search never accepts such a step. The
-triangle's corners take the reaction, through ∂s/∂x. Triangles that touch the particle, or
-touch a particle joined to it by an edge or a seam, are excluded: they are near it in the
-rest state and their distance is the bending's business.
+triangle's corners take the reaction, through ∂s/∂x. The cloth near the particle is
+excluded: the triangles touching the particles within a few edges of it (as many as span
+the search radius), across seams too; it is near the particle in the rest state, and how
+it folds there is the bending's business.
 
 Only pairs closer than the search radius h + `margin` can feel the barrier, so the pairs are
 found by a k-d tree on the host (`candidates`, a `jax.pure_callback`: works under `jit` and
@@ -39,6 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, ArrayLike, Float, Int
+
+from .mesh import unique_edges
 
 
 def _point_triangle(p, a, b, c, xp=jnp):
@@ -91,6 +94,29 @@ def barrier(r):
     return jnp.where(r > 0, value, jnp.inf)
 
 
+def _sewn_points(n: int, joined: np.ndarray | None) -> np.ndarray:
+    """(n,) the cloth point each particle is: seam partners (and their partners) share one."""
+    if joined is None or not len(joined):
+        return np.arange(n)
+    from scipy.sparse.csgraph import connected_components
+
+    pairs = np.asarray(joined, np.int64).reshape(-1, 2)
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _near_faces(points: np.ndarray, x: np.ndarray, faces: np.ndarray, radius: float):
+    """(i, f): every point i and triangle f whose centroid is within radius + the largest
+    circumscribed distance of any triangle (a superset of those within `radius`)."""
+    from scipy.spatial import cKDTree
+
+    corners = x[faces]
+    centroid = corners.mean(1)
+    reach = np.sqrt(((corners - centroid[:, None]) ** 2).sum(-1)).max() + radius
+    near = cKDTree(points).sparse_distance_matrix(cKDTree(centroid), reach, output_type="ndarray")
+    return near["i"].astype(np.int64), near["j"].astype(np.int64)
+
+
 class _Neighbourhood:
     """Host-side data of the search: the faces, and the (particle, face) pairs that never
     count (sorted keys particle · F + face): the triangles touching the particles within
@@ -102,10 +128,10 @@ class _Neighbourhood:
         incidence = sp.csr_matrix((np.ones(3 * f), (faces.reshape(-1), np.repeat(np.arange(f), 3))), shape=(n, f))
         one = lambda e: sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
         identity = sp.identity(n, format="csr")
-        edges = one(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]))
-        seams = one(joined.reshape(-1, 2))
-        same = identity + seams + seams.T
-        same = same @ same  # where three seams meet, a point has partners' partners
+        edges = one(unique_edges(faces))
+        point = _sewn_points(n, joined)
+        members = sp.csr_matrix((np.ones(n), (np.arange(n), point)), shape=(n, n))
+        same = members @ members.T  # particles that are one point of the sewn cloth
         step = same @ (identity + edges + edges.T) @ same  # one edge across the sewn cloth
         near = identity
         for _ in range(max(rings, 1)):
@@ -228,8 +254,8 @@ class SelfCollision(eqx.Module):
             s, g = jax.value_and_grad(gap)(x[ids])  # (4, 3): the particle and its triangle's corners
             s = jnp.where(pair[0] >= 0, s, 2.0 * h)
             phi = lambda s: 0.5 * self.stiffness * h**2 * a_p * barrier(s / h)
-            k = jax.grad(jax.grad(phi))(s)
-            k = jnp.where((pair[0] >= 0) & jnp.isfinite(k), k, 0.0)
+            k = jax.grad(jax.grad(phi))(s)  # 0 for unused slots (read as far apart)
+            k = jnp.where(jnp.isfinite(k), k, 0.0)
             return ids, k * g[:, :, None] * g[:, None, :]
 
         ids, b = jax.vmap(blocks)(self.pairs, area[jnp.maximum(self.pairs[:, 0], 0)])
@@ -240,17 +266,11 @@ def _search(neighbourhood: _Neighbourhood, x: np.ndarray, radius: float, capacit
     """(capacity, 3) int32 (particle, face, side) triples closer than `radius`, −1-padded:
     the closest `capacity` of them if there are more. side: ±1, the side of the face's
     plane the particle is on."""
-    from scipy.spatial import cKDTree
-
     faces = neighbourhood.faces
     out = -np.ones((capacity, 3), np.int32)
     if not np.all(np.isfinite(x)):
         return out  # the solver reports the NaN; no pairs to find
-    corners = x[faces]
-    centroid = corners.mean(1)
-    reach = np.sqrt(((corners - centroid[:, None]) ** 2).sum(-1)).max() + radius
-    near = cKDTree(x).sparse_distance_matrix(cKDTree(centroid), reach, output_type="ndarray")
-    p, f = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    p, f = _near_faces(x, x, faces, radius)
     keys = p * len(faces) + f
     ex = neighbourhood.excluded
     pos = np.minimum(np.searchsorted(ex, keys), len(ex) - 1)
@@ -258,7 +278,7 @@ def _search(neighbourhood: _Neighbourhood, x: np.ndarray, radius: float, capacit
     p, f = p[keep], f[keep]
     order = np.argsort(p * len(faces) + f, kind="stable")  # the same pairs in the same order, however found
     p, f = p[order], f[order]
-    c = corners[f]
+    c = x[faces[f]]
     inside, height, edge = _point_triangle(x[p], c[:, 0], c[:, 1], c[:, 2], xp=np)
     d = np.where(inside, np.abs(height), edge)
     close = d < radius
@@ -286,30 +306,17 @@ def crossings(positions: ArrayLike, faces: ArrayLike, joined: ArrayLike | None =
         not cross. A layer that has passed wholly through another, pierced only where it
         is sewn to it (its edges leave the seam on the wrong side), is not seen.
     """
-    from scipy.spatial import cKDTree
-
     x, faces = np.asarray(positions, np.float64), np.asarray(faces, np.int64)
-    edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1), axis=0)
-    corners = x[faces]
-    centroid = corners.mean(1)
-    midpoint = x[edges].mean(1)
+    edges = unique_edges(faces)
     half = 0.5 * np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
-    reach = np.sqrt(((corners - centroid[:, None]) ** 2).sum(-1)).max() + half.max()
-    near = cKDTree(midpoint).sparse_distance_matrix(cKDTree(centroid), reach, output_type="ndarray")
-    e, f = near["i"].astype(np.int64), near["j"].astype(np.int64)
-    point = np.arange(len(x))  # the cloth point each particle is (seam partners: one)
-    if joined is not None and len(np.asarray(joined)):
-        from scipy.sparse.csgraph import connected_components
-
-        pairs = np.asarray(joined, np.int64).reshape(-1, 2)
-        graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(x), len(x)))
-        point = connected_components(graph, directed=False)[1]
+    e, f = _near_faces(x[edges].mean(1), x, faces, half.max())
+    point = _sewn_points(len(x), joined)
     corner_points, ends = point[faces[f]], point[edges[e]]
     touching = (corner_points == ends[:, 0:1]).any(1) | (corner_points == ends[:, 1:2]).any(1)
     e, f = e[~touching], f[~touching]
     # Möller–Trumbore: the segment p0 + t (p1 − p0), 0 ≤ t ≤ 1, against the triangle
     p0, d = x[edges[e, 0]], x[edges[e, 1]] - x[edges[e, 0]]
-    a, b, c = corners[f, 0], corners[f, 1], corners[f, 2]
+    a, b, c = x[faces[f, 0]], x[faces[f, 1]], x[faces[f, 2]]
     e1, e2 = b - a, c - a
     h = np.cross(d, e2)
     det = np.sum(e1 * h, 1)

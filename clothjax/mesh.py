@@ -19,6 +19,12 @@ class MeshError(ValueError):
     """A mesh that cannot be simulated (degenerate, non-manifold, malformed)."""
 
 
+def unique_edges(faces: Int[np.ndarray, "F 3"]) -> Int[np.ndarray, "E 2"]:
+    """The unique undirected edges (i < j) of a triangle list."""
+    e = np.sort(np.asarray(faces)[:, [[1, 2], [2, 0], [0, 1]]].reshape(-1, 2), axis=1)
+    return np.unique(e, axis=0)
+
+
 class Cloth(eqx.Module):
     """A flat pattern (one or several pieces) as a triangle mesh.
 
@@ -80,8 +86,7 @@ class Cloth(eqx.Module):
 
     def edges(self) -> Int[np.ndarray, "E 2"]:
         """Unique undirected edges (i < j)."""
-        e = np.sort(self.faces[:, [[1, 2], [2, 0], [0, 1]]].reshape(-1, 2), axis=1)
-        return np.unique(e, axis=0)
+        return unique_edges(self.faces)
 
     def boundary_loops(self) -> list[np.ndarray]:
         """Boundary vertex loops, each ordered counter-clockwise around its piece."""
