@@ -19,6 +19,7 @@ from . import garment, lab, mesh, sweep  # noqa: E402
 from .compiled import LRUJit, lru_jit  # noqa: E402
 from .constraints import limit_elongation  # noqa: E402
 from .collision import SelfCollision, crossings, point_triangle_distance  # noqa: E402
+from .creases import CREASE_WIDTH, Creases, fold_angles  # noqa: E402
 from .contact import Capsule, Collider, Contact, GridSDF, Plane, Sphere, SupportDisc  # noqa: E402
 from .drape import Drape, load  # noqa: E402
 from .dynamics import SymplecticEuler, Trajectory, cloth_term, simulate, stable_time_step, total_energy, vector_field  # noqa: E402
@@ -31,8 +32,8 @@ from .solve import Equilibrium, settle  # noqa: E402
 
 __all__ = [
     "LRUJit", "lru_jit",
-    "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "Capsule", "Cloth", "Collider", "Contact", "Drape",
+    "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "CREASE_WIDTH", "Capsule", "Cloth", "Collider", "Contact", "Creases", "Drape",
     "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "SelfCollision", "Sphere", "Springs", "StretchShear", "StructuredBending",
-    "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "crossings", "garment", "lab", "limit_elongation", "load", "mesh",
+    "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "crossings", "fold_angles", "garment", "lab", "limit_elongation", "load", "mesh",
     "named_fabrics", "point_triangle_distance", "settle", "simulate", "stable_time_step", "sweep", "total_energy", "vector_field",
 ]

@@ -21,6 +21,7 @@ from .banded import BandedLayout, band_ordering
 from .bending import AbstractBending, Bending, StructuredBending
 from .collision import SelfCollision
 from .contact import Collider, Contact
+from .creases import Creases
 from .elements import AbstractSprings, StretchShear
 from .fabric import GRAVITY, Fabric
 from .mesh import Cloth, MeshError
@@ -56,6 +57,7 @@ class Scene(eqx.Module):
         stretch_shear, bending: the cloth's spring sets (None in a pure spring net).
         springs: explicit pair springs (seams, user springs, a classic mass-spring net) or
             None, in the layout that evaluates them fastest (`Springs.by_offset`).
+        creases: pressed folds (`Creases`: a pleat's folds) or None.
         contact: colliders and penalty, or None.
         self_collision: the barrier between the cloth's own layers (`SelfCollision`), or None.
         gravity: (3,) gravitational acceleration, m/s² (lab scenes: (0, 0, −9.80665)).
@@ -69,6 +71,7 @@ class Scene(eqx.Module):
     stretch_shear: StretchShear | None
     bending: AbstractBending | None
     springs: AbstractSprings | None
+    creases: Creases | None
     contact: Contact | None
     self_collision: SelfCollision | None
     gravity: Float[Array, "3"]
@@ -79,6 +82,7 @@ class Scene(eqx.Module):
     stretch_shear_slots: Int[Array, "E 9 9"] | None
     bending_slots: Int[Array, "M 3"] | None
     springs_slots: Int[Array, "E 6 6"] | None
+    creases_slots: Int[Array, "E 18 18"] | None
     contact_slots: Int[Array, "n 3 3"] | None
     diagonal_slots: Int[Array, " m"]
 
@@ -91,6 +95,7 @@ class Scene(eqx.Module):
         held: ArrayLike | None = None,
         colliders: tuple[Collider, ...] = (),
         springs: AbstractSprings | None = None,
+        creases: Creases | None = None,
         gravity: ArrayLike = (0.0, 0.0, -GRAVITY),
         contact_stiffness: float = 1e6,
         contact_margin: float = 5e-4,
@@ -113,6 +118,8 @@ class Scene(eqx.Module):
             colliders: rigid solids the cloth rests on.
             springs: extra springs, e.g. seams (`Springs`; regular nets are converted to
                 `OffsetSprings`).
+            creases: pressed folds along lines where the cloth is cut and sewn together
+                again (`Creases`, e.g. from `clothjax.garment.mesh_pattern`'s pleats).
             gravity: (3,) m/s².
             membrane: False for a classic mass-spring net: the cloth's triangles then carry
                 no stretch, shear or bending energy (the fabric's elastic parameters are
@@ -175,6 +182,8 @@ class Scene(eqx.Module):
         if springs is not None:
             springs = springs.by_offset()
             index_sets.append(np.asarray(springs.index))
+        if creases is not None:
+            index_sets.append(np.asarray(creases.index))
         if not index_sets:
             raise MeshError("nothing holds the cloth together: no membrane and no springs")
 
@@ -228,6 +237,7 @@ class Scene(eqx.Module):
             stretch_shear=stretch_shear,
             bending=bending,
             springs=springs,
+            creases=creases,
             contact=contact,
             self_collision=self_collision,
             gravity=jnp.asarray(gravity, dtype=float).reshape(3),
@@ -238,6 +248,7 @@ class Scene(eqx.Module):
             stretch_shear_slots=None if stretch_shear is None else slots(stretch_shear.index),
             bending_slots=None if bending is None else _component_slots(layout, position_of, bending_pairs),
             springs_slots=None if springs is None else slots(springs.index),
+            creases_slots=None if creases is None else slots(creases.index),
             contact_slots=None if contact is None and self_collision is None else slots(free[:, None]),
             diagonal_slots=jnp.asarray(layout.diagonal_slots()),
         )
@@ -275,9 +286,9 @@ class Scene(eqx.Module):
 
     # ------------------------------------------------------------------ physics
     def _field_energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
-        """Everything but the explicit springs: membrane, bending, contact, gravity, J."""
+        """Everything but the explicit springs: membrane, bending, creases, contact, gravity, J."""
         e = -jnp.sum(self.mass(fabric) * (x @ self.gravity))
-        for elements in (self.stretch_shear, self.bending):
+        for elements in (self.stretch_shear, self.bending, self.creases):
             if elements is not None:
                 e = e + elements.energy(x, fabric)
         if self.contact is not None:
@@ -316,6 +327,8 @@ class Scene(eqx.Module):
             flat = flat.at[self.stretch_shear_slots].add(self.stretch_shear.tangent_stiffness(x, fabric))
         if self.springs is not None:
             flat = flat.at[self.springs_slots].add(self.springs.tangent_stiffness(x, fabric))
+        if self.creases is not None:
+            flat = flat.at[self.creases_slots].add(self.creases.tangent_stiffness(x, fabric))
         if self.contact is not None:
             flat = flat.at[self.contact_slots].add(self.contact.tangent_stiffness(x[self.free], self.area[self.free]))
         if self.self_collision is not None:

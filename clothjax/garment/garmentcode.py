@@ -22,8 +22,11 @@ the format as the files use it (written from the format, not from GarmentCode's 
   mean added to the translation (world x, y), as GarmentCode does once on loading.
 
 Written files are GarmentCode specifications (cm, y up) with clothjax's extensions (a
-panel's grain and fabric, partial stitches, the pattern's name) under "clothjax" keys that
-a GarmentCode reader ignores.
+panel's grain and fabric, its pressed folds and tacks, partial stitches, the pattern's
+name) under "clothjax" keys that a GarmentCode reader ignores. A panel's folds:
+`clothjax.folds` = [{"start": [x, y], "end": [x, y], "angle_deg": 180, "crease_width": w}]
+and `clothjax.tacks` = [[[x, y], [x, y]], ...], points and widths in the panel's vertex
+units and coordinates.
 """
 
 from __future__ import annotations
@@ -36,8 +39,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..creases import CREASE_WIDTH
 from ..drape import atomic_path
-from .pattern import SEAM_EASE, Arc, CubicBezier, Edge, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide, Stitch
+from .pattern import SEAM_EASE, Arc, CubicBezier, Edge, Fold, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide, Stitch
 
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 """(x, y, z) y-up → (x, −z, y) z-up: a rotation of 90° about x."""
@@ -142,6 +146,21 @@ def from_spec(spec: dict, name: str = "garment") -> Pattern:
         angles = _number_list(p.get("rotation", [0, 0, 0]), 3, f"{where}: rotation")
         rotation = Rotation.from_euler("xyz", angles, degrees=True).as_matrix()  # Rz Ry Rx
         extra = p.get("clothjax", {}) or {}
+        # a fold's and a tack's points are in the panel's vertex coordinates
+        shift = mean if centre else np.zeros(2)
+        point = lambda q, what: (_number_list(q, 2, f"{where}: {what}") - shift) * scale
+        folds = []
+        for k, f in enumerate(extra.get("folds", []) or []):
+            if not isinstance(f, dict):
+                raise PatternError(f"{where}: fold {k} is not an object")
+            folds.append(Fold(point(f.get("start"), f"fold {k} start"), point(f.get("end"), f"fold {k} end"),
+                              angle=math.radians(float(f.get("angle_deg", 180.0))),
+                              width=float(f.get("crease_width", CREASE_WIDTH / scale)) * scale))
+        tacks = []
+        for k, t in enumerate(extra.get("tacks", []) or []):
+            if not (isinstance(t, list) and len(t) == 2):
+                raise PatternError(f"{where}: tack {k} must be a pair of points")
+            tacks.append((point(t[0], f"tack {k}"), point(t[1], f"tack {k}")))
         panels[pname] = Panel(
             edges=tuple(edges),
             rotation=Y_UP_TO_Z_UP @ rotation,
@@ -149,6 +168,8 @@ def from_spec(spec: dict, name: str = "garment") -> Pattern:
             grain=math.radians(float(extra.get("grain_deg", 0.0))),
             fabric=extra.get("fabric"),
             label=str(p.get("label", "")),
+            folds=tuple(folds),
+            tacks=tuple(tacks),
         )
     stitches = []
     ranges = {int(k): v for k, v in (ext.get("stitch_ranges", {}) or {}).items()}
@@ -227,6 +248,14 @@ def to_spec(pattern: Pattern, units_in_meter: float = 100.0) -> dict:
             extra["grain_deg"] = math.degrees(panel.grain)
         if panel.fabric is not None:
             extra["fabric"] = panel.fabric
+        if panel.folds:
+            extra["folds"] = [{"start": list(map(float, f.start * units_in_meter)),
+                               "end": list(map(float, f.end * units_in_meter)),
+                               "angle_deg": math.degrees(f.angle), "crease_width": f.width * units_in_meter}
+                              for f in panel.folds]
+        if panel.tacks:
+            extra["tacks"] = [[list(map(float, a * units_in_meter)), list(map(float, b * units_in_meter))]
+                              for a, b in panel.tacks]
         if extra:
             spec["clothjax"] = extra
         panels[pname] = spec

@@ -14,6 +14,9 @@ output), so the files are ordinary pattern files that GarmentCode's tools read.
   two short sleeves, each in a front and a back half along the arm.
 - `dress`: a sheath dress, bodice and skirt cut in one: bust darts from the side seams
   in front, waist darts front and back.
+- `pleated_skirt`: the A-line skirt with a knife pleat let into each panel on either side
+  between the darts and the side seams (facing the side seam, pressed from waist to hem,
+  tacked across the waist): folded, each panel is the A-line skirt's.
 """
 
 from __future__ import annotations
@@ -25,9 +28,9 @@ import numpy as np
 
 from .garmentcode import read_garmentcode, write_garmentcode
 from .mannequin import _LEVELS
-from .pattern import CubicBezier, Edge, Line, Panel, Pattern, QuadraticBezier, SeamSide, Stitch, dart
+from .pattern import CubicBezier, Edge, Line, Panel, Pattern, QuadraticBezier, SeamSide, Stitch, dart, knife_pleat
 
-SHIPPED = ("skirt", "shirt", "dress")
+SHIPPED = ("skirt", "shirt", "dress", "pleated_skirt")
 """Names of the shipped garments (`clothjax garment NAME`)."""
 
 PATTERNS = Path(__file__).parent / "patterns"
@@ -104,12 +107,14 @@ def _seam(panels: dict, a: tuple[str, str], b: tuple[str, str]) -> Stitch:
 
 
 def _skirt_panel(waist: float, hips: float, hip_drop: float, length: float, flare: float,
-                 dart_depth: float) -> tuple[Edge, ...]:
+                 dart_depth: float, pleat_at: float = 0.0, pleat_depth: float = 0.0) -> tuple[Edge, ...]:
     """One skirt panel in the front view (x, z − waist height): waist on v = 0, hem at
     v = −length, its quarter of `waist` at the waist and of `hips` at the hips; the side
     seams take 30 % of the difference, two darts the rest. Edges are labelled: "hem",
     "right_side", "waist_right", "dart_right_in", "dart_right_out", "waist_centre",
-    "dart_left_in", "dart_left_out", "waist_left", "left_side"."""
+    "dart_left_in", "dart_left_out", "waist_left", "left_side". With a `pleat_depth`, a strip
+    twice that wide is let in at u = ±`pleat_at` (the outline beyond moves outwards), for
+    the knife pleats that fold it away again."""
     half_hip, half_waist = hips / 2, waist / 2
     suppression = half_hip - half_waist
     side = 0.3 * suppression / 2  # each side seam's inward curve at the waist
@@ -126,7 +131,11 @@ def _skirt_panel(waist: float, hips: float, hip_drop: float, length: float, flar
     points.append((-top, 0.0))
     labels = ["hem", "right_side", "waist_right", "dart_right_in", "dart_right_out", "waist_centre",
               "dart_left_in", "dart_left_out", "waist_left", "left_side"]
-    return _loop(points, {1: controls, 9: [(-c[0], c[1]) for c in controls[::-1]]}, dict(enumerate(labels)))
+    let_in = lambda p: (p[0] + math.copysign(2 * pleat_depth, p[0]) * (abs(p[0]) > pleat_at), p[1])
+    if pleat_depth:
+        points, controls = [let_in(p) for p in points], [let_in(c) for c in controls]
+    left = [(-c[0], c[1]) for c in controls[::-1]]
+    return _loop(points, {1: controls, 9: left}, dict(enumerate(labels)))
 
 
 def _darts(panels: dict, name: str, *which: str) -> list[Stitch]:
@@ -136,9 +145,10 @@ def _darts(panels: dict, name: str, *which: str) -> list[Stitch]:
 
 
 def _skirt(waist: float, hips: float, height: float, length: float, flare: float, ease: float,
-           offset: float, prefix: str = "") -> tuple[dict, list[Stitch]]:
+           offset: float, prefix: str = "", pleat_depth: float = 0.0) -> tuple[dict, list[Stitch]]:
     """The panels "<prefix>front" and "<prefix>back" of a skirt, placed around the body
-    with the waist at the body's waist, and their darts and side seams."""
+    with the waist at the body's waist, and their darts and side seams; with a
+    `pleat_depth` (m), a knife pleat let in on either side between the dart and the side seam."""
     if not 0 <= flare < 45:
         raise ValueError(f"flare must be 0–45 degrees, got {flare}")
     z = _levels(height)
@@ -146,11 +156,17 @@ def _skirt(waist: float, hips: float, height: float, length: float, flare: float
     y = _depth(hips) + offset
     panels, stitches = {}, []
     for part, depth, side in (("front", 0.09, -1.0), ("back", 0.13, 1.0)):
-        edges = _skirt_panel(waist + ease, hips + 2 * ease, hip_drop, length, flare, depth * height / 1.72)
+        # the pleats halfway between the darts' outer legs and the waist's corners
+        plain = _skirt_panel(waist + ease, hips + 2 * ease, hip_drop, length, flare, depth * height / 1.72)
+        at = 0.5 * (plain[2].start[0] + plain[2].end[0])
+        edges = _skirt_panel(waist + ease, hips + 2 * ease, hip_drop, length, flare, depth * height / 1.72,
+                             at, pleat_depth)
         edges = edges if part == "front" else _back(edges)
         name = prefix + part
-        panels[name] = Panel(edges, FRONT if part == "front" else BACK, (0.0, side * y, z["waist"] + 0.01),
-                             label="skirt")
+        panel = Panel(edges, FRONT if part == "front" else BACK, (0.0, side * y, z["waist"] + 0.01), label="skirt")
+        for u, towards in ((at, 1), (-at, -1)) if pleat_depth else ():
+            panel = knife_pleat(panel, (u, -length / 2), pleat_depth, towards=towards)
+        panels[name] = panel
         stitches += _darts(panels, name, "right", "left")
     stitches += [_seam(panels, (prefix + "front", f"{s}_side"), (prefix + "back", f"{s}_side")) for s in ("right", "left")]
     return panels, stitches
@@ -170,6 +186,16 @@ def a_line_skirt(*, waist: float = 0.76, hips: float = 0.99, height: float = 1.7
     _check(waist=waist, hips=hips, height=height, length=length, offset=offset)
     panels, stitches = _skirt(waist, hips, height, length, flare, ease, offset)
     return Pattern(panels, tuple(stitches), name="skirt").validate()
+
+
+def pleated_skirt(*, waist: float = 0.76, hips: float = 0.99, height: float = 1.72, length: float = 0.55,
+                  flare: float = 8.0, ease: float = 0.02, offset: float = 0.04, pleat_depth: float = 0.03) -> Pattern:
+    """The A-line skirt (`a_line_skirt`, same arguments) with two knife pleats in each panel,
+    `pleat_depth` m deep, between the darts and the side seams, facing the side seams,
+    pressed from waist to hem and tacked across the waist."""
+    _check(waist=waist, hips=hips, height=height, length=length, offset=offset, pleat_depth=pleat_depth)
+    panels, stitches = _skirt(waist, hips, height, length, flare, ease, offset, pleat_depth=pleat_depth)
+    return Pattern(panels, tuple(stitches), name="pleated_skirt").validate()
 
 
 def t_shirt(*, bust: float = 0.92, height: float = 1.72, arm_pose_angle: float = 45.0, ease: float = 0.1,
@@ -336,7 +362,7 @@ def dress(*, bust: float = 0.92, waist: float = 0.76, hips: float = 0.99, height
     return Pattern(panels, tuple(stitches), name="dress").validate()
 
 
-DRAFTS = {"skirt": a_line_skirt, "shirt": t_shirt, "dress": dress}
+DRAFTS = {"skirt": a_line_skirt, "shirt": t_shirt, "dress": dress, "pleated_skirt": pleated_skirt}
 """The draft of each shipped garment."""
 
 

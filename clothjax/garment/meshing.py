@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..creases import Creases
 from ..mesh import Cloth, triangulate
 from .pattern import SEAM_EASE, Pattern, PatternError, SeamSide
 
@@ -30,7 +31,9 @@ class GarmentMesh:
         panel_names: the panels, in the pattern's order.
         seams: (S, 2) particle pairs sewn together (each stitch's points, matched).
         seam_length: (S,) the length of seam each pair stands for, m.
-        stitch: (S,) the index of each pair's stitch in the pattern.
+        stitch: (S,) the index of each pair's stitch in the pattern (−1: a pair joining a
+            fold's two sides, or a tack).
+        creases: the folds' crease hinges (`clothjax.Creases`), or None.
     """
 
     cloth: Cloth
@@ -40,6 +43,7 @@ class GarmentMesh:
     seams: np.ndarray
     seam_length: np.ndarray
     stitch: np.ndarray
+    creases: Creases | None = None
 
     @property
     def n_particles(self) -> int:
@@ -56,60 +60,202 @@ def _segments(length: float, spacing: float) -> int:
     return max(1, int(math.ceil(length / spacing - 1e-9)))
 
 
+PREFOLD_OPENING = math.radians(15.0)
+"""How far short of flat a pressed fold is placed, rad: the folded layers start apart (a
+15° wedge) and the creases close them as the garment settles."""
+
+TACK_LENGTH = 0.01
+"""The length of seam a tack stands for, m (a bar tack): its pull is the seam stiffness
+times this, whatever the mesh."""
+
+
+def _uniform(lo: float, hi: float, length: float, spacing: float, inside=()) -> np.ndarray:
+    """Fractions from lo (included) to hi (excluded), at most `spacing` apart over an edge of
+    `length` m, with every fraction of `inside` (strictly between lo and hi) among them."""
+    breaks = [lo]
+    for f in sorted(f for f in inside if lo + 1e-9 < f < hi - 1e-9):
+        if f > breaks[-1] + 1e-9:  # a fold's end and a tack may share a point
+            breaks.append(f)
+    breaks.append(hi)
+    parts = []
+    for a, b in zip(breaks[:-1], breaks[1:]):
+        m = _segments((b - a) * length, spacing)
+        parts.append(a + (b - a) * np.arange(m) / m)
+    return np.concatenate(parts)
+
+
+def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """(3, 3) rotation by `angle` (rad) about the unit vector `axis` (right hand)."""
+    k = np.asarray(axis, float)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def _cross2(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
 def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 30.0,
                  length_tolerance: float = SEAM_EASE) -> GarmentMesh:
     """Mesh every panel of the pattern with particles about `spacing` (m) apart, matched
     one to one along every stitch; triangles have no angle below `min_angle` (degrees).
+
+    A panel with folds (pleats) is cut along them into pieces meshed on their own, whose
+    particles along each fold are matched and joined like a seam's (`seams`, stitch −1),
+    with a crease hinge per fold segment (`creases`); the pieces are placed folded about
+    their folds (all but `PREFOLD_OPENING` of the pressed angle). Tacks join two outline
+    particles (stitch −1).
 
     Raises `PatternError` if the pattern does not validate (`Pattern.validate` with
     `length_tolerance`) or the spacing is not a positive length."""
     pattern.validate(length_tolerance)
     if not (np.isfinite(spacing) and spacing > 0):
         raise PatternError(f"spacing must be a positive length in metres, got {spacing}")
-    # For each (panel, edge): the breaks of its stitched stretches and their point counts.
-    cuts: dict[tuple[str, int], list[tuple[float, float, int]]] = {}
-    for k, st in enumerate(pattern.stitches):
-        n = _segments(max(pattern.side_length(st.a), pattern.side_length(st.b)), spacing)
-        for side in (st.a, st.b):
-            cuts.setdefault((side.panel, side.edge), []).append((min(side.start, side.end),
-                                                                  max(side.start, side.end), n))
-
     names = tuple(pattern.panels)
+    # Points the outline must have particles at: fold ends and tacks, as (edge, fraction).
+    forced: dict[tuple[str, int], list[float]] = {}
+    located: dict[tuple[str, int], tuple[int, float]] = {}  # (panel, point id) → (edge, fraction)
+    for name in names:
+        panel = pattern.panels[name]
+        points = [p for fold in panel.folds for p in (fold.start, fold.end)] + [p for t in panel.tacks for p in t]
+        for k, point in enumerate(points):
+            e, f, _ = panel.locate(point)
+            if f > 1.0 - 1e-9:  # an edge's end is the next edge's start
+                e, f = (e + 1) % len(panel.edges), 0.0
+            located[(name, k)] = (e, max(f, 0.0))
+            forced.setdefault((name, e), []).append(max(f, 0.0))
+
+    # For each (panel, edge): its stitched stretches (lo, hi, sampled fractions in [lo, hi)).
+    # Both sides of a stitch are sampled at the same fractions of the stitch, including
+    # every forced point of either side, so their particles still pair one to one.
+    cuts: dict[tuple[str, int], list[tuple[float, float, np.ndarray]]] = {}
+    for k, st in enumerate(pattern.stitches):
+        length = max(pattern.side_length(st.a), pattern.side_length(st.b))
+        flip = lambda side: side is st.b and st.reverse  # b's start meets a's end
+        inside = []
+        for side in (st.a, st.b):
+            for f in forced.get((side.panel, side.edge), []):
+                r = (f - side.start) / (side.end - side.start)
+                if 1e-9 < r < 1 - 1e-9:
+                    inside.append(1 - r if flip(side) else r)
+        s_points = np.append(_uniform(0.0, 1.0, length, spacing, inside), 1.0)
+        for side in (st.a, st.b):
+            t = 1.0 - s_points if flip(side) else s_points
+            f = np.sort(side.start + t * (side.end - side.start))
+            cuts.setdefault((side.panel, side.edge), []).append((f[0], f[-1], f[:-1]))
+
     uv, faces, grains, panel_of, positions = [], [], [], [], []
     where: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}  # edge → (fractions, particle ids)
+    seams, lengths, owner = [], [], []
+    hinges, hinge_angle, hinge_length, hinge_direction, hinge_grain, hinge_width = [], [], [], [], [], []
     offset = 0
     for p_index, name in enumerate(names):
         panel = pattern.panels[name]
         outline, owners = [], []
         for e_index, edge in enumerate(panel.edges):
-            stretches = sorted(cuts.get((name, e_index), []))
+            extra = forced.get((name, e_index), [])
             fractions, at = [], 0.0
-            for lo, hi, n in stretches:
+            for lo, hi, f in sorted(cuts.get((name, e_index), []), key=lambda c: c[0]):
                 if lo > at + 1e-12:  # an unstitched stretch before this one
-                    m = _segments((lo - at) * edge.length, spacing)
-                    fractions.append(at + (lo - at) * np.arange(m) / m)
-                fractions.append(lo + (hi - lo) * np.arange(n) / n)
+                    fractions.append(_uniform(at, lo, edge.length, spacing, extra))
+                fractions.append(f)
                 at = hi
             if at < 1.0 - 1e-12:
-                m = _segments((1.0 - at) * edge.length, spacing)
-                fractions.append(at + (1.0 - at) * np.arange(m) / m)
+                fractions.append(_uniform(at, 1.0, edge.length, spacing, extra))
             f = np.concatenate(fractions)
             outline.append(edge.at_lengths(f))
             owners.append((e_index, f))
         ring = np.concatenate(outline)
-        cloth = triangulate(ring, spacing, grain=panel.grain, min_angle=min_angle, keep_outline=True)
-        start = 0
+        first = np.cumsum([0] + [len(f) for _, f in owners])
+
+        def ring_index(e: int, frac: float) -> int:
+            f = owners[e][1]
+            i = int(np.argmin(np.abs(f - frac)))
+            assert abs(f[i] - frac) < 1e-9, "a forced point was not sampled"
+            return int(first[e] + i)
+
+        # Cut the outline's loop along the folds into pieces (loops of point keys: ("o", i)
+        # a ring point, ("f", k, j) fold k's j-th inner point).
+        pieces = [[("o", i) for i in range(len(ring))]]
+        key_uv = {("o", i): ring[i] for i in range(len(ring))}
+        fold_keys = []
+        for k, fold in enumerate(panel.folds):
+            ip, iq = (ring_index(*located[(name, 2 * k + end)]) for end in (0, 1))
+            n = _segments(float(np.linalg.norm(fold.end - fold.start)), spacing)
+            inner = [("f", k, j) for j in range(1, n)]
+            for j, key in enumerate(inner, 1):
+                key_uv[key] = ring[ip] + (ring[iq] - ring[ip]) * j / n
+            keys = [("o", ip)] + inner + [("o", iq)]
+            fold_keys.append(keys)
+            c = next(c for c in pieces if keys[0] in c and keys[-1] in c)
+            a, b = c.index(keys[0]), c.index(keys[-1])
+            rot = c[a:] + c[:a]  # from P round to P
+            b = (b - a) % len(c)
+            pieces.remove(c)
+            pieces += [rot[: b + 1] + inner[::-1], rot[b:] + [keys[0]] + inner]
+
+        # Mesh each piece; place it through the folds between it and the largest piece.
+        ids = []
+        for piece, (rotation, shift) in zip(pieces, _fold_placements(panel, pieces, fold_keys, key_uv)):
+            loop = np.array([key_uv[k] for k in piece])
+            # A piece narrower than two spacings (a pleat's strip between its folds) gets
+            # points inside it: a bending stencil needs three rows of points across.
+            area = abs(0.5 * np.sum(_cross2(loop, np.roll(loop, -1, 0))))
+            width = 2 * area / np.sum(np.linalg.norm(loop - np.roll(loop, -1, 0), axis=1))
+            cloth = triangulate(loop, min(spacing, width / 2), grain=panel.grain, min_angle=min_angle,
+                                keep_outline=True)
+            ids.append({key: offset + i for i, key in enumerate(piece)})
+            local = np.concatenate([cloth.uv, np.zeros((cloth.n_particles, 1))], 1) @ rotation.T + shift
+            uv.append(cloth.uv)
+            faces.append(cloth.faces + offset)
+            offset += cloth.n_particles
+            grains.append(np.full(len(cloth.faces), panel.grain))
+            panel_of.append(np.full(cloth.n_particles, p_index))
+            positions.append(local @ panel.rotation.T + panel.translation)
+        particle = {}  # ring key → particle (a fold's end: the first piece that has it)
+        for piece_ids in ids:
+            for key, pid in piece_ids.items():
+                particle.setdefault(key, pid)
         for e_index, f in owners:
-            ids = offset + start + np.arange(len(f))
-            end_id = offset + (start + len(f)) % len(ring)  # the next edge's first point
-            where[(name, e_index)] = (np.append(f, 1.0), np.append(ids, end_id))
-            start += len(f)
-        uv.append(cloth.uv)
-        faces.append(cloth.faces + offset)
-        grains.append(np.full(len(cloth.faces), panel.grain))
-        panel_of.append(np.full(cloth.n_particles, p_index))
-        positions.append(panel.place(cloth.uv))
-        offset += cloth.n_particles
+            run = [particle[("o", int(first[e_index] + i))] for i in range(len(f))]
+            end_id = particle[("o", int(first[(e_index + 1) % len(owners)] % len(ring)))]
+            where[(name, e_index)] = (np.append(f, 1.0), np.append(run, end_id))
+
+        # each fold: its two sides joined like a seam, and a crease hinge per segment
+        all_faces = np.concatenate(faces[-len(pieces):])
+        for k, (fold, keys) in enumerate(zip(panel.folds, fold_keys)):
+            sides = [p for p, piece in enumerate(pieces) if keys[0] in piece]
+            pair = np.array([[ids[sides[0]][key], ids[sides[1]][key]] for key in keys])
+            n = len(keys) - 1
+            w = np.full(n + 1, float(np.linalg.norm(fold.end - fold.start)) / n)
+            w[[0, -1]] *= 0.5
+            seams.append(pair)
+            lengths.append(w)
+            owner.append(np.full(n + 1, -1))
+            direction = fold.end - fold.start
+            flat_uv = np.concatenate(uv)  # every particle so far, by particle id
+            for j in range(n):
+                hinge = []
+                for s in (0, 1):
+                    a0, a1 = pair[j, s], pair[j + 1, s]
+                    tri = all_faces[np.isin(all_faces, [a0, a1]).sum(1) == 2][0]
+                    third = int(tri[(tri != a0) & (tri != a1)][0])
+                    left = _cross2(direction, flat_uv[third] - key_uv[keys[j]]) > 0
+                    hinge.append((left, [a0, a1, third]))
+                (left0, side0), (_, side1) = hinge
+                hinges.append(side0 + side1 if left0 else side1 + side0)
+            hinge_angle += [fold.angle] * n
+            hinge_length += [float(np.linalg.norm(direction)) / n] * n
+            hinge_direction += [math.atan2(direction[1], direction[0])] * n
+            hinge_grain += [panel.grain] * n
+            hinge_width += [fold.width] * n
+        base = 2 * len(panel.folds)
+        for k in range(len(panel.tacks)):
+            a, b = (particle[("o", ring_index(*located[(name, base + 2 * k + end)]))] for end in (0, 1))
+            if a != b:
+                seams.append(np.array([[a, b]]))
+                lengths.append(np.array([TACK_LENGTH]))
+                owner.append(np.array([-1]))
 
     def side_ids(side: SeamSide) -> np.ndarray:
         f, ids = where[(side.panel, side.edge)]
@@ -118,7 +264,6 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
         run = ids[keep]
         return run if side.start <= side.end else run[::-1]
 
-    seams, lengths, owner = [], [], []
     for k, st in enumerate(pattern.stitches):
         a, b = side_ids(st.a), side_ids(st.b)
         if st.reverse:
@@ -134,6 +279,10 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
         lengths.append(w[keep])
         owner.append(np.full(int(keep.sum()), k))
     cat = lambda parts, shape, dtype: np.concatenate(parts) if parts else np.zeros(shape, dtype)
+    creases = None
+    if hinges:
+        creases = Creases.build(np.array(hinges), hinge_angle, hinge_length, hinge_direction, hinge_grain,
+                                hinge_width)
     return GarmentMesh(
         cloth=Cloth(np.concatenate(uv), np.concatenate(faces), np.concatenate(grains)),
         positions=np.concatenate(positions),
@@ -142,4 +291,33 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
         seams=cat(seams, (0, 2), np.int64).astype(np.int64),
         seam_length=cat(lengths, (0,), float),
         stitch=cat(owner, (0,), np.int64),
+        creases=creases,
     )
+
+
+def _fold_placements(panel, pieces, fold_keys, key_uv) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each piece's rigid placement in the panel's flat frame, (3, 3) rotation and (3,)
+    shift applied to (u, v, 0): the largest piece stays flat; every other is turned about
+    the folds between it and the largest, by each fold's angle less `PREFOLD_OPENING`."""
+    area = [abs(0.5 * np.sum(_cross2(p := np.array([key_uv[k] for k in piece]), np.roll(p, -1, 0))))
+            for piece in pieces]
+    placed = {int(np.argmax(area)): (np.eye(3), np.zeros(3))}
+    links = []
+    for fold, keys in zip(panel.folds, fold_keys):
+        links.append((fold, keys, [p for p, piece in enumerate(pieces) if keys[0] in piece]))
+    while len(placed) < len(pieces):
+        for fold, keys, (p, q) in links:
+            if (p in placed) == (q in placed):
+                continue
+            parent, child = (p, q) if p in placed else (q, p)
+            rotation, shift = placed[parent]
+            start, end = key_uv[keys[0]], key_uv[keys[-1]]
+            axis = np.append((end - start) / np.linalg.norm(end - start), 0.0)
+            inner = [np.array(key_uv[k]) for k in pieces[child] if k not in keys]
+            left = _cross2(end - start, np.mean(inner, 0) - start) > 0
+            turn = math.copysign(min(abs(fold.angle), math.pi - PREFOLD_OPENING), fold.angle)
+            r = _rotation_about(axis, turn if left else -turn)  # a valley fold lifts the child to the front
+            pivot = np.append(start, 0.0)
+            # x ↦ rotation (r (x − pivot) + pivot) + shift
+            placed[child] = (rotation @ r, rotation @ (pivot - r @ pivot) + shift)
+    return [placed[p] for p in range(len(pieces))]

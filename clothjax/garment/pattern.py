@@ -10,16 +10,23 @@ stretch of one edge to a stretch of another edge, of the same panel or another o
 Garment structure in these terms (after the seed paper's pattern model):
 - a **seam** is a stitch between two panels;
 - a **dart** is a wedge cut into a panel's outline whose two legs are stitched together
-  (a same-panel stitch); the sewing closes it and shapes the panel into a cone.
+  (a same-panel stitch); the sewing closes it and shapes the panel into a cone;
+- a **pleat** is a set of pressed `Fold`s across a panel (a knife pleat: a mountain fold
+  and a valley fold `depth` apart, `knife_pleat`), optionally tacked across its top (a
+  `Panel.tacks` pair: the pleat's outer fold sewn to the line it is laid on). The panel is
+  placed already folded, and the crease of each fold holds its pressed angle with the
+  fabric's bending (`clothjax.Creases`).
 """
 
 from __future__ import annotations
 
 import abc
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+
+from ..creases import CREASE_WIDTH
 
 SEAM_EASE = 0.3
 """Default largest relative difference between the lengths of two stitched stretches.
@@ -217,6 +224,33 @@ def _rotation(r) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class Fold:
+    """A pressed fold straight across a panel (one fold of a pleat).
+
+    Attributes:
+        start, end: (2,) where the fold line meets the panel's outline, in (u, v), m.
+        angle: the pressed fold angle, rad: +π folds the two sides flat with their front
+            faces together (a valley fold seen from the front), −π with their backs
+            together (a mountain fold); smaller angles leave the crease open.
+        width: the crease's width, m (its stiffness is the fabric's bending rigidity across
+            the line over this width, `clothjax.Creases`).
+    """
+
+    start: np.ndarray
+    end: np.ndarray
+    angle: float = math.pi
+    width: float = CREASE_WIDTH
+
+    def __post_init__(self):
+        object.__setattr__(self, "start", _vec2(self.start, "a fold's start"))
+        object.__setattr__(self, "end", _vec2(self.end, "a fold's end"))
+        if not (np.isfinite(self.angle) and 0.0 < abs(self.angle) <= math.pi + 1e-12):
+            raise PatternError(f"a fold's angle must be within ±180° and not 0, got {math.degrees(self.angle):g}°")
+        if not (np.isfinite(self.width) and self.width > 0):
+            raise PatternError(f"a fold's crease width must be a positive length in metres, got {self.width}")
+
+
+@dataclass(frozen=True, eq=False)
 class Panel:
     """One flat pattern piece.
 
@@ -230,6 +264,9 @@ class Panel:
         fabric: optional name of the panel's fabric (a key of the fabrics a garment is
             sewn with); None for the garment's main fabric.
         label: optional name of the body part (GarmentCode's panel label, e.g. "body").
+        folds: pressed folds across the panel (pleats); they may not cross or touch.
+        tacks: pairs of points on the outline sewn together ((2,), (2,)) m: a pleat stitched
+            across its top.
     """
 
     edges: tuple[Edge, ...]
@@ -238,9 +275,14 @@ class Panel:
     grain: float = 0.0
     fabric: str | None = None
     label: str = ""
+    folds: tuple[Fold, ...] = ()
+    tacks: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "edges", tuple(self.edges))
+        object.__setattr__(self, "folds", tuple(self.folds))
+        object.__setattr__(self, "tacks", tuple((_vec2(a, "a tack's point"), _vec2(b, "a tack's point"))
+                                                for a, b in self.tacks))
         object.__setattr__(self, "rotation", _rotation(self.rotation))
         t = np.zeros(3) if self.translation is None else np.asarray(self.translation, dtype=np.float64).reshape(-1)
         if t.shape != (3,) or not np.all(np.isfinite(t)):
@@ -264,6 +306,21 @@ class Panel:
         """Signed area of the outline, m² (> 0 counter-clockwise)."""
         p = self.outline(DENSE)
         return 0.5 * float(np.sum(_cross(p, np.roll(p, -1, 0))))
+
+    def locate(self, point) -> tuple[int, float, float]:
+        """Where a point lies on the outline: (edge index, fraction of its arc length, distance
+        from the point to the outline, m)."""
+        point = _vec2(point, "a point on the outline")
+        best = (0, 0.0, np.inf)
+        for k, edge in enumerate(self.edges):
+            p, s = edge._dense()
+            d = np.diff(p, axis=0)
+            t = np.clip(np.sum((point - p[:-1]) * d, 1) / np.maximum(np.sum(d * d, 1), 1e-300), 0.0, 1.0)
+            gap = np.linalg.norm(p[:-1] + t[:, None] * d - point, axis=1)
+            i = int(np.argmin(gap))
+            if gap[i] < best[2]:
+                best = (k, float((s[i] + t[i] * (s[i + 1] - s[i])) / s[-1]), float(gap[i]))
+        return best
 
 
 def check_panel(name: str, panel: Panel) -> None:
@@ -292,6 +349,90 @@ def check_panel(name: str, panel: Panel) -> None:
         i, j = int(owner[crossing[0]]), int(owner[crossing[1]])
         which = f"edges {min(i, j)} and {max(i, j)}" if i != j else f"edge {i}"
         raise PatternError(f"panel {name!r}: the outline intersects itself ({which} cross)")
+    _check_folds(name, panel, size)
+
+
+def _segments_cross(p, q, r, s, tol) -> bool:
+    """Whether the closed segments pq and rs meet (touching counts)."""
+    d1, d2 = q - p, s - r
+    o1, o2 = _cross(d1, r - p), _cross(d1, s - p)
+    o3, o4 = _cross(d2, p - r), _cross(d2, q - r)
+    if o1 * o2 < -tol and o3 * o4 < -tol:
+        return True
+    near = lambda a, b, c: np.linalg.norm(c - a - np.clip(np.dot(c - a, b - a) / max(np.dot(b - a, b - a), 1e-300),
+                                                              0, 1) * (b - a)) <= np.sqrt(tol)
+    return near(p, q, r) or near(p, q, s) or near(r, s, p) or near(r, s, q)
+
+
+def _check_folds(name: str, panel: Panel, size: float) -> None:
+    """Folds run straight across the panel from outline to outline and meet no other fold;
+    tacks join points of the outline."""
+    from matplotlib.path import Path
+
+    ring = panel.outline(64)
+    tol = (1e-6 * size) ** 2
+    for k, fold in enumerate(panel.folds):
+        for which, point in (("start", fold.start), ("end", fold.end)):
+            gap = panel.locate(point)[2]
+            if gap > 1e-6 * size:
+                raise PatternError(f"panel {name!r}: fold {k}'s {which} is {gap:.3g} m off the outline "
+                                   "(a fold runs from outline to outline)")
+        if np.linalg.norm(fold.end - fold.start) <= 1e-6 * size:
+            raise PatternError(f"panel {name!r}: fold {k} has zero length")
+        inner = fold.start + np.linspace(0.02, 0.98, 49)[:, None] * (fold.end - fold.start)
+        if not Path(ring).contains_points(inner).all() or min(panel.locate(q)[2] for q in inner[::4]) <= 1e-6 * size:
+            raise PatternError(f"panel {name!r}: fold {k} leaves the panel (it must run inside the outline)")
+        for j, other in enumerate(panel.folds[:k]):
+            if _segments_cross(fold.start, fold.end, other.start, other.end, tol):
+                raise PatternError(f"panel {name!r}: folds {j} and {k} cross or touch")
+    for k, (a, b) in enumerate(panel.tacks):
+        for point in (a, b):
+            gap = panel.locate(point)[2]
+            if gap > 1e-6 * size:
+                raise PatternError(f"panel {name!r}: tack {k}'s point {tuple(np.round(point, 6))} is {gap:.3g} m "
+                                   "off the outline")
+
+
+def knife_pleat(panel: Panel, at, depth: float, *, direction=(0.0, 1.0), towards: int = 1,
+                stitched: bool = True, angle: float = math.pi, width: float = CREASE_WIDTH) -> Panel:
+    """The panel with a knife pleat added: its outer fold along the line through `at`
+    ((2,) m, in (u, v)) in `direction`, across the whole panel; its inner fold `depth` (m)
+    to the side `towards` (+1: to the right of `direction`, −1: to the left). The cloth
+    between the outer fold and the line 2 × depth away folds under it, so the panel
+    narrows by 2 × depth. Pressed at `angle` (mountain at the outer fold, valley at the
+    inner one, seen from the front).
+
+    `stitched`: tack the outer fold to the line it is laid on at the outline where
+    `direction` points to (a skirt's waist, for `direction` from hem to waist)."""
+    if not (np.isfinite(depth) and depth > 0):
+        raise PatternError(f"a pleat's depth must be a positive length in metres, got {depth}")
+    if towards not in (1, -1):
+        raise PatternError(f"a pleat's side must be +1 (right) or -1 (left), got {towards!r}")
+    at = _vec2(at, "a pleat's position")
+    d = _vec2(direction, "a pleat's direction")
+    if np.linalg.norm(d) == 0:
+        raise PatternError("a pleat's direction must not be zero")
+    d = d / np.linalg.norm(d)
+    side = towards * np.array([d[1], -d[0]])
+    ends = [_across(panel, at + k * depth * side, d) for k in range(3)]
+    folds = (Fold(*ends[0], angle=-angle, width=width), Fold(*ends[1], angle=angle, width=width))
+    tacks = ((ends[0][1], ends[2][1]),) if stitched else ()
+    return replace(panel, folds=panel.folds + folds, tacks=panel.tacks + tacks)
+
+
+def _across(panel: Panel, point: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the line through `point` along `direction` leaves the outline: (back, ahead)."""
+    ring = panel.outline(DENSE)
+    a, b = ring, np.roll(ring, -1, 0)
+    normal = np.array([-direction[1], direction[0]])
+    sa, sb = (a - point) @ normal, (b - point) @ normal
+    hit = (sa * sb <= 0) & (sa != sb)
+    t = sa[hit] / (sa[hit] - sb[hit])
+    points = a[hit] + t[:, None] * (b[hit] - a[hit])
+    along = (points - point) @ direction
+    if not ((along < 0).any() and (along > 0).any()):
+        raise PatternError(f"a fold line through {tuple(np.round(point, 4))} m does not cross the panel")
+    return points[along < 0][np.argmax(along[along < 0])], points[along > 0][np.argmin(along[along > 0])]
 
 
 # ------------------------------------------------------------------------------ stitches

@@ -59,12 +59,14 @@ def garment_scene(mesh: GarmentMesh, *, colliders=(), held=None, positions=None,
                   seam_stiffness: float = SEAM_STIFFNESS, gravity=(0.0, 0.0, -GRAVITY),
                   solver: str = "sparse", **build) -> Scene:
     """The garment ready to sew and drape: its panels placed as in the pattern (or at
-    `positions`, (N, 3) m), the seams as zero-length springs, the body as `colliders`.
+    `positions`, (N, 3) m), the seams (and the folds' joins) as zero-length springs, the
+    folds' creases (`Creases`), the body as `colliders`.
 
     Other keyword arguments go to `Scene.build` (contact stiffness and margin, ...)."""
     springs = seam_springs(mesh, seam_stiffness) if len(mesh.seams) else None
     x0 = mesh.positions if positions is None else positions
     return Scene.build(mesh.cloth, positions=x0, held=held, colliders=tuple(colliders), springs=springs,
+                       creases=mesh.creases,
                        gravity=gravity, solver=solver, **build)
 
 
