@@ -9,10 +9,11 @@ includes starting Python, meshing, the mannequin, compiling and writing the file
 issue's goal: ≤ 60 s at 1 cm, compilation included). From the written .h5: the largest
 seam gap (goal ≤ 3 mm), the share of particles more than 2 mm inside the body (goal
 < 0.1 %), whether any position is NaN, the Newton steps, and the mesh edges that pierce
-another layer of the garment (`layer_crossings`, goal 0). `--self-collision THICKNESS` sews
+another layer of the garment (`layer_crossings`, goal 0); for a pleated garment, the fold
+angles of its creases (0/10/50/90th percentiles of |θ|, degrees; pressed: 180). `--self-collision THICKNESS` sews
 with the layers kept that far apart (`clothjax garment --self-collision`).
 
-Garments: the shipped skirt, shirt and dress, and GarmentCode's own flare skirt and
+Garments: the shipped skirt, shirt, dress and pleated skirt, and GarmentCode's own flare skirt and
 pencil dress (`tests/data/garmentcode/`, unmodified copies from its repository).
 """
 
@@ -31,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "garmentcode"
-GARMENTS = {"skirt": "skirt", "shirt": "shirt", "dress": "dress",
+GARMENTS = {"skirt": "skirt", "shirt": "shirt", "dress": "dress", "pleated_skirt": "pleated_skirt",
             "gc_flare_skirt": str(DATA / "flare_skirt_specification.json"),
             "gc_pencil_dress": str(DATA / "dress_pencil_specification.json")}
 
@@ -61,7 +62,21 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
                   inside_2mm_percent=round(100 * float(np.mean(depth > 2e-3)), 3),
                   deepest_mm=round(1e3 * float(depth.max()), 2), layer_crossings=int(solver["layer_crossings"]),
                   nan=bool(np.isnan(x).any()))
+    record.update(_fold_angles(pattern, resolution, x))
     return record
+
+
+def _fold_angles(pattern: str, resolution: float, x: np.ndarray) -> dict:
+    """Percentiles of the creases' |fold angle| (degrees) at positions x, if the pattern has folds."""
+    from clothjax import garment
+
+    p = garment.shipped(pattern) if pattern in garment.SHIPPED else garment.read_garmentcode(pattern)
+    mesh = garment.mesh_pattern(p, resolution)  # the command's own mesh: deterministic
+    if mesh.creases is None or mesh.n_particles != len(x):
+        return {}
+    angles = np.abs(np.degrees(np.asarray(mesh.creases.angles(jnp.asarray(x)))))
+    return {"fold_angle_percentiles_deg": dict(zip(("0", "10", "50", "90"),
+                                                   np.percentile(angles, [0, 10, 50, 90]).round(1).tolist()))}
 
 
 def main():

@@ -67,7 +67,7 @@ def test_crease_energy_is_the_bending_across_its_line_over_its_width():
 # ------------------------------------------------------------------------------ meshing
 def test_a_knife_pleated_panel_is_cut_along_its_folds_and_placed_folded():
     panel = pleated()
-    assert len(panel.folds) == 4 and len(panel.tacks) == 2
+    assert len(panel.folds) == 4 and len(panel.tacks) == 4
     assert [round(math.degrees(f.angle)) for f in panel.folds] == [-180, 180, -180, 180]
     np.testing.assert_allclose(panel.folds[1].start, (0.13, 0.0), atol=1e-12)
     mesh = G.mesh_pattern(G.Pattern({"p": panel}), 0.02)
@@ -78,8 +78,8 @@ def test_a_knife_pleated_panel_is_cut_along_its_folds_and_placed_folded():
     np.testing.assert_allclose(length(x), length(uv), atol=1e-12)
     folds = mesh.stitch == -1
     pairs = mesh.seams[folds]
-    assert len(pairs) == 4 * (math.ceil(H / 0.02) + 1) + 2  # every fold point, and two tacks
-    along = pairs[:-2]
+    assert len(pairs) == 4 * (math.ceil(H / 0.02) + 1) + 4  # every fold point, and two tacks a pleat
+    along = pairs[:-4]
     np.testing.assert_allclose(uv[along[:, 0]], uv[along[:, 1]], atol=1e-12)  # the same material point
     np.testing.assert_allclose(x[along[:, 0]], x[along[:, 1]], atol=1e-12)  # joined where they start
     # one hinge per fold segment, placed 15° short of the pressed angles
@@ -106,10 +106,10 @@ def test_a_fold_ending_on_a_stitched_edge_keeps_the_stitch_matched():
 
 # ------------------------------------------------------------------------------ the drape
 def test_pressed_pleats_hold_their_folds_and_free_hinges_fall_open():
-    """A pleated curtain hung by its two top corners: the creases close the folds from the
-    placement's 165° to their pressed 180° and keep the pleats' width; the same cut cloth
-    without creases (free hinges) lets its pleats fall open."""
-    mesh = G.mesh_pattern(G.Pattern({"p": pleated()}), 0.02)
+    """A pleated curtain hung by its two top corners, its pleats not tacked: the creases
+    close the folds from the placement's 165° to their pressed 180° and keep the pleats'
+    width; the same cut cloth without creases (free hinges) lets its pleats fall open."""
+    mesh = G.mesh_pattern(G.Pattern({"p": pleated(stitched=False)}), 0.02)
     uv = np.asarray(mesh.cloth.uv)
     held = (uv[:, 1] > H - 1e-9) & ((uv[:, 0] < 0.05) | (uv[:, 0] > W - 0.05))
     cotton = cj.named_fabrics()["cotton"]
@@ -121,11 +121,11 @@ def test_pressed_pleats_hold_their_folds_and_free_hinges_fall_open():
         results[name] = (np.abs(np.degrees(np.asarray(mesh.creases.angles(jnp.asarray(x))))), np.ptp(x[hem, 0]),
                          mesh.seam_gaps(x).max())
     angles, width, gap = results["pressed"]
-    assert angles.min() > 168.0  # measured 172°
+    assert angles.min() > 165.0 and np.median(angles) > 175.0  # measured 169°, 177°
     assert width == pytest.approx(W - 4 * DEPTH, abs=0.005)  # measured 0.2796 m
-    assert gap < 2e-3  # the tacks and the folds' joins hold
+    assert gap < 1e-3  # the folds' joins hold
     angles, width, _ = results["free"]
-    assert np.median(angles) < 150.0 and width > W - 4 * DEPTH + 0.03  # measured 122°, 0.33 m
+    assert np.median(angles) < 90.0 and width > W - 4 * DEPTH + 0.05  # measured 20°, 0.369 m
 
 
 # ------------------------------------------------------------------------------ bad patterns
@@ -173,7 +173,7 @@ def test_the_shipped_pleated_skirt_folds_into_the_a_line_skirt():
     pleated, plain = G.shipped("pleated_skirt"), G.shipped("skirt")
     for name in ("front", "back"):
         panel = pleated.panels[name]
-        assert len(panel.folds) == 4 and len(panel.tacks) == 2
+        assert len(panel.folds) == 4 and len(panel.tacks) == 4
         hem = lambda p: next(e for e in p.edges if e.label == "hem").length
         # each pleat lets in and folds away 2 × 3 cm
         assert hem(panel) - hem(plain.panels[name]) == pytest.approx(4 * 0.03, abs=1e-9)

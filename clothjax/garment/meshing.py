@@ -297,15 +297,25 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
 
 def _fold_placements(panel, pieces, fold_keys, key_uv) -> list[tuple[np.ndarray, np.ndarray]]:
     """Each piece's rigid placement in the panel's flat frame, (3, 3) rotation and (3,)
-    shift applied to (u, v, 0): the largest piece stays flat; every other is turned about
-    the folds between it and the largest, by each fold's angle less `PREFOLD_OPENING`."""
-    area = [abs(0.5 * np.sum(_cross2(p := np.array([key_uv[k] for k in piece]), np.roll(p, -1, 0))))
-            for piece in pieces]
-    placed = {int(np.argmax(area)): (np.eye(3), np.zeros(3))}
+    shift applied to (u, v, 0): the piece under the panel's centroid stays flat; every other
+    is turned about the folds between it and that one, by each fold's angle less
+    `PREFOLD_OPENING`."""
+    from matplotlib.path import Path
+
+    loops = [np.array([key_uv[k] for k in piece]) for piece in pieces]
+    area = [abs(0.5 * np.sum(_cross2(p, np.roll(p, -1, 0)))) for p in loops]
+    # the piece under the panel's centroid stays where the pattern places the panel (a
+    # skirt panel's centre between its pleats), else the largest
+    ring = panel.outline(64)
+    cross = _cross2(ring, np.roll(ring, -1, 0))
+    centroid = np.sum((ring + np.roll(ring, -1, 0)) * cross[:, None], 0) / (3 * np.sum(cross))
+    under = [p for p, loop in enumerate(loops) if Path(loop).contains_point(centroid)]
+    placed = {under[0] if under else int(np.argmax(area)): (np.eye(3), np.zeros(3))}
     links = []
     for fold, keys in zip(panel.folds, fold_keys):
         links.append((fold, keys, [p for p, piece in enumerate(pieces) if keys[0] in piece]))
     while len(placed) < len(pieces):
+        before = len(placed)
         for fold, keys, (p, q) in links:
             if (p in placed) == (q in placed):
                 continue
@@ -313,11 +323,16 @@ def _fold_placements(panel, pieces, fold_keys, key_uv) -> list[tuple[np.ndarray,
             rotation, shift = placed[parent]
             start, end = key_uv[keys[0]], key_uv[keys[-1]]
             axis = np.append((end - start) / np.linalg.norm(end - start), 0.0)
-            inner = [np.array(key_uv[k]) for k in pieces[child] if k not in keys]
-            left = _cross2(end - start, np.mean(inner, 0) - start) > 0
+            # the child's side of the fold: its outline's next point beyond the fold's start
+            loop = pieces[child]
+            i = loop.index(keys[0])
+            beside = next(k for k in (loop[i - 1], loop[(i + 1) % len(loop)]) if k not in keys)
+            left = _cross2(end - start, key_uv[beside] - start) > 0
             turn = math.copysign(min(abs(fold.angle), math.pi - PREFOLD_OPENING), fold.angle)
             r = _rotation_about(axis, turn if left else -turn)  # a valley fold lifts the child to the front
             pivot = np.append(start, 0.0)
             # x ↦ rotation (r (x − pivot) + pivot) + shift
             placed[child] = (rotation @ r, rotation @ (pivot - r @ pivot) + shift)
+        if len(placed) == before:  # cannot happen: folds cut one panel into connected pieces
+            raise PatternError("a panel's folds cut it into pieces that no fold joins")
     return [placed[p] for p in range(len(pieces))]

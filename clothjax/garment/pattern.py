@@ -402,8 +402,10 @@ def knife_pleat(panel: Panel, at, depth: float, *, direction=(0.0, 1.0), towards
     narrows by 2 × depth. Pressed at `angle` (mountain at the outer fold, valley at the
     inner one, seen from the front).
 
-    `stitched`: tack the outer fold to the line it is laid on at the outline where
-    `direction` points to (a skirt's waist, for `direction` from hem to waist)."""
+    `stitched`: tack the pleat's three layers together across its top, the outline where
+    `direction` points to (a skirt's waist, for `direction` from hem to waist): the outer
+    fold to the line 2 × depth away, which lies under it, and the inner fold to the line
+    `depth` before the outer fold, which lies over it."""
     if not (np.isfinite(depth) and depth > 0):
         raise PatternError(f"a pleat's depth must be a positive length in metres, got {depth}")
     if towards not in (1, -1):
@@ -414,9 +416,9 @@ def knife_pleat(panel: Panel, at, depth: float, *, direction=(0.0, 1.0), towards
         raise PatternError("a pleat's direction must not be zero")
     d = d / np.linalg.norm(d)
     side = towards * np.array([d[1], -d[0]])
-    ends = [_across(panel, at + k * depth * side, d) for k in range(3)]
+    ends = {k: _across(panel, at + k * depth * side, d) for k in ((-1, 0, 1, 2) if stitched else (0, 1, 2))}
     folds = (Fold(*ends[0], angle=-angle, width=width), Fold(*ends[1], angle=angle, width=width))
-    tacks = ((ends[0][1], ends[2][1]),) if stitched else ()
+    tacks = ((ends[0][1], ends[2][1]), (ends[1][1], ends[-1][1])) if stitched else ()
     return replace(panel, folds=panel.folds + folds, tacks=panel.tacks + tacks)
 
 
