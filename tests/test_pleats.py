@@ -179,3 +179,30 @@ def test_the_shipped_pleated_skirt_folds_into_the_a_line_skirt():
         assert hem(panel) - hem(plain.panels[name]) == pytest.approx(4 * 0.03, abs=1e-9)
     mesh = G.mesh_pattern(pleated, 0.03)
     assert mesh.creases is not None and len(mesh.creases.rest_angle) == 8 * math.ceil(0.55 / 0.03)
+
+
+def test_the_gradient_through_a_pleated_drape_sees_the_creases():
+    """d(hem width)/d(bend) of the pleated curtain by the implicit function theorem equals
+    central differences from the base drape (`x0=`): the creases' stiffness follows the
+    fitted bending."""
+    import jax
+
+    mesh = G.mesh_pattern(G.Pattern({"p": pleated(stitched=False)}), 0.03)
+    uv = np.asarray(mesh.cloth.uv)
+    held = (uv[:, 1] > H - 1e-9) & ((uv[:, 0] < 0.05) | (uv[:, 0] > W - 0.05))
+    hem = jnp.asarray(np.nonzero(uv[:, 1] < 1e-9)[0])
+    scene = G.garment_scene(mesh, held=held)
+    fabric = cj.named_fabrics()["cotton"].replace(bend=jnp.array([4e-6, 2e-6]))  # light: the pleats give a little
+    x0 = cj.settle(scene, fabric, max_steps=1000).positions
+
+    def width(bend, steps):
+        x = cj.settle(scene, fabric.replace(bend=bend), x0, max_steps=steps).positions[hem, 0]
+        return jnp.max(x) - jnp.min(x)
+
+    bend = fabric.bend
+    grad = jax.grad(lambda b: width(b, 0))(bend)
+    for k in range(2):
+        step = jnp.zeros(2).at[k].set(0.01 * bend[k])
+        fd = (width(bend + step, 1000) - width(bend - step, 1000)) / (2 * step[k])
+        assert float(grad[k]) == pytest.approx(float(fd), rel=0.02, abs=1e-3 * float(jnp.abs(grad).max()))
+    assert float(grad[0]) < 0  # stiffer creases (the warp across vertical folds) hold the pleats closer
