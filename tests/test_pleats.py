@@ -167,6 +167,10 @@ def test_folds_and_tacks_survive_a_garmentcode_file(tmp_path):
         np.testing.assert_allclose(a, b, atol=1e-12)
     m1, m2 = (G.mesh_pattern(p, 0.03) for p in (pattern, back))
     np.testing.assert_allclose(m1.positions, m2.positions, atol=1e-12)
+    spec = G.to_spec(pattern)
+    spec["pattern"]["panels"]["p"]["clothjax"]["folds"][1]["angle_deg"] = "flat"
+    with pytest.raises(G.PatternError, match="panel 'p': fold 1 angle"):
+        G.from_spec(spec)
 
 
 def test_the_shipped_pleated_skirt_folds_into_the_a_line_skirt():

@@ -154,8 +154,9 @@ def from_spec(spec: dict, name: str = "garment") -> Pattern:
             if not isinstance(f, dict):
                 raise PatternError(f"{where}: fold {k} is not an object")
             folds.append(Fold(point(f.get("start"), f"fold {k} start"), point(f.get("end"), f"fold {k} end"),
-                              angle=math.radians(float(f.get("angle_deg", 180.0))),
-                              width=float(f.get("crease_width", CREASE_WIDTH / scale)) * scale))
+                              angle=math.radians(_number_list(f.get("angle_deg", 180.0), 1, f"{where}: fold {k} angle")[0]),
+                              width=_number_list(f.get("crease_width", CREASE_WIDTH / scale), 1,
+                                                 f"{where}: fold {k} crease width")[0] * scale))
         tacks = []
         for k, t in enumerate(extra.get("tacks", []) or []):
             if not (isinstance(t, list) and len(t) == 2):

@@ -174,27 +174,10 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             assert abs(f[i] - frac) < 1e-9, "a forced point was not sampled"
             return int(first[e] + i)
 
-        # Cut the outline's loop along the folds into pieces (loops of point keys: ("o", i)
-        # a ring point, ("f", k, j) fold k's j-th inner point).
-        pieces = [[("o", i) for i in range(len(ring))]]
-        key_uv = {("o", i): ring[i] for i in range(len(ring))}
-        fold_keys = []
-        for k, fold in enumerate(panel.folds):
-            ip, iq = (ring_index(*located[(name, 2 * k + end)]) for end in (0, 1))
-            n = _segments(float(np.linalg.norm(fold.end - fold.start)), spacing)
-            inner = [("f", k, j) for j in range(1, n)]
-            for j, key in enumerate(inner, 1):
-                key_uv[key] = ring[ip] + (ring[iq] - ring[ip]) * j / n
-            keys = [("o", ip)] + inner + [("o", iq)]
-            fold_keys.append(keys)
-            c = next(c for c in pieces if keys[0] in c and keys[-1] in c)
-            a, b = c.index(keys[0]), c.index(keys[-1])
-            rot = c[a:] + c[:a]  # from P round to P
-            b = (b - a) % len(c)
-            pieces.remove(c)
-            pieces += [rot[: b + 1] + inner[::-1], rot[b:] + [keys[0]] + inner]
+        ends = [tuple(ring_index(*located[(name, 2 * k + end)]) for end in (0, 1)) for k in range(len(panel.folds))]
+        pieces, key_uv, fold_keys = _cut_along_folds(ring, ends, spacing)
 
-        # Mesh each piece; place it through the folds between it and the largest piece.
+        # Mesh each piece; place it through the folds between it and the panel's middle piece.
         ids = []
         for piece, (rotation, shift) in zip(pieces, _fold_placements(panel, pieces, fold_keys, key_uv)):
             loop = np.array([key_uv[k] for k in piece])
@@ -233,17 +216,7 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             lengths.append(w)
             owner.append(np.full(n + 1, -1))
             direction = fold.end - fold.start
-            flat_uv = np.concatenate(uv)  # every particle so far, by particle id
-            for j in range(n):
-                hinge = []
-                for s in (0, 1):
-                    a0, a1 = pair[j, s], pair[j + 1, s]
-                    tri = all_faces[np.isin(all_faces, [a0, a1]).sum(1) == 2][0]
-                    third = int(tri[(tri != a0) & (tri != a1)][0])
-                    left = _cross2(direction, flat_uv[third] - key_uv[keys[j]]) > 0
-                    hinge.append((left, [a0, a1, third]))
-                (left0, side0), (_, side1) = hinge
-                hinges.append(side0 + side1 if left0 else side1 + side0)
+            hinges += _hinges(pair, all_faces, np.concatenate(uv), direction)
             hinge_angle += [fold.angle] * n
             hinge_length += [float(np.linalg.norm(direction)) / n] * n
             hinge_direction += [math.atan2(direction[1], direction[0])] * n
@@ -293,6 +266,49 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
         stitch=cat(owner, (0,), np.int64),
         creases=creases,
     )
+
+
+def _cut_along_folds(ring: np.ndarray, ends: list[tuple[int, int]], spacing: float):
+    """Cut a panel's outline loop (M, 2) along its folds, given as the ring indices of their
+    ends, into the loops of its pieces.
+
+    Returns the pieces (lists of point keys: ("o", i) the ring's point i, ("f", k, j) fold
+    k's j-th inner point), each key's (u, v), and each fold's keys from start to end."""
+    pieces = [[("o", i) for i in range(len(ring))]]
+    key_uv = {("o", i): ring[i] for i in range(len(ring))}
+    fold_keys = []
+    for k, (ip, iq) in enumerate(ends):
+        n = _segments(float(np.linalg.norm(ring[iq] - ring[ip])), spacing)
+        inner = [("f", k, j) for j in range(1, n)]
+        for j, key in enumerate(inner, 1):
+            key_uv[key] = ring[ip] + (ring[iq] - ring[ip]) * j / n
+        keys = [("o", ip)] + inner + [("o", iq)]
+        fold_keys.append(keys)
+        # folds cross no other fold: both ends lie on one piece, which the fold cuts in two
+        c = next(c for c in pieces if keys[0] in c and keys[-1] in c)
+        a, b = c.index(keys[0]), c.index(keys[-1])
+        rot = c[a:] + c[:a]  # from the fold's start round to it
+        b = (b - a) % len(c)
+        pieces.remove(c)
+        pieces += [rot[: b + 1] + inner[::-1], rot[b:] + [keys[0]] + inner]
+    return pieces, key_uv, fold_keys
+
+
+def _hinges(pair: np.ndarray, faces: np.ndarray, uv: np.ndarray, direction: np.ndarray) -> list[list[int]]:
+    """The crease hinges (`Creases` order: the left side's a₀, a₁, o_a, then the right
+    side's b₀, b₁, o_b) of one fold, from its matched particles (K, 2) in order along the
+    fold (`direction` in (u, v)) and the triangles of its pieces (F, 3)."""
+    hinges = []
+    for j in range(len(pair) - 1):
+        sides = []
+        for s in (0, 1):
+            a0, a1 = pair[j, s], pair[j + 1, s]
+            tri = faces[np.isin(faces, [a0, a1]).sum(1) == 2][0]  # the one triangle on the segment
+            third = int(tri[(tri != a0) & (tri != a1)][0])
+            sides.append((_cross2(direction, uv[third] - uv[a0]) > 0, [int(a0), int(a1), third]))
+        (left, first), (_, second) = sides
+        hinges.append(first + second if left else second + first)
+    return hinges
 
 
 def _fold_placements(panel, pieces, fold_keys, key_uv) -> list[tuple[np.ndarray, np.ndarray]]:
