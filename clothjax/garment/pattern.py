@@ -12,8 +12,8 @@ Garment structure in these terms (after the seed paper's pattern model):
 - a **dart** is a wedge cut into a panel's outline whose two legs are stitched together
   (a same-panel stitch); the sewing closes it and shapes the panel into a cone;
 - a **pleat** is a set of pressed `Fold`s across a panel (a knife pleat: a mountain fold
-  and a valley fold `depth` apart, `knife_pleat`), optionally tacked across its top (a
-  `Panel.tacks` pair: the pleat's outer fold sewn to the line it is laid on). The panel is
+  and a valley fold `depth` apart, `knife_pleat`), optionally tacked across its top
+  through its three layers (`Panel.tacks`: pairs of outline points sewn together). The panel is
   placed already folded, and the crease of each fold holds its pressed angle with the
   fabric's bending (`clothjax.Creases`).
 """
