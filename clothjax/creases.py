@@ -92,16 +92,13 @@ class Creases(AbstractElements):
         """The fold angle of every hinge at positions x, rad."""
         return fold_angles(x[self.index])
 
-    def energies(self, x, fabric):
-        return self.stiffness(fabric) * (1.0 - jnp.cos(self.angles(x) - self.rest_angle))
-
     def local_energy(self, x, fabric):
         return self.stiffness(fabric) * (1.0 - jnp.cos(fold_angles(x) - self.rest_angle))
 
     def tangent_stiffness(self, x, fabric):
         # Gauss–Newton: K ℓ cos(θ − θ₀) ∇θ ∇θᵀ, kept where the hinge is within 90° of its
         # rest angle (beyond, the exact Hessian of the cosine is negative along ∇θ).
-        xe = x[self.index]
-        g = jax.vmap(jax.grad(lambda y: fold_angles(y)))(xe).reshape(len(self.rest_angle), 18)
-        c = jnp.maximum(jnp.cos(fold_angles(xe) - self.rest_angle), 0.0) * self.stiffness(fabric)
+        theta, g = jax.vmap(jax.value_and_grad(fold_angles))(x[self.index])
+        g = g.reshape(len(self.rest_angle), 18)
+        c = jnp.maximum(jnp.cos(theta - self.rest_angle), 0.0) * self.stiffness(fabric)
         return c[:, None, None] * g[:, :, None] * g[:, None, :]

@@ -156,11 +156,11 @@ def _skirt(waist: float, hips: float, height: float, length: float, flare: float
     y = _depth(hips) + offset
     panels, stitches = {}, []
     for part, depth, side in (("front", 0.09, -1.0), ("back", 0.13, 1.0)):
-        # the pleats halfway between the darts' outer legs and the waist's corners
-        plain = _skirt_panel(waist + ease, hips + 2 * ease, hip_drop, length, flare, depth * height / 1.72)
-        at = 0.5 * (plain[2].start[0] + plain[2].end[0])
-        edges = _skirt_panel(waist + ease, hips + 2 * ease, hip_drop, length, flare, depth * height / 1.72,
-                             at, pleat_depth)
+        cut = (waist + ease, hips + 2 * ease, hip_drop, length, flare, depth * height / 1.72)
+        edges = _skirt_panel(*cut)
+        if pleat_depth:  # the pleats halfway between the darts' outer legs and the waist's corners
+            at = 0.5 * (edges[2].start[0] + edges[2].end[0])
+            edges = _skirt_panel(*cut, at, pleat_depth)
         edges = edges if part == "front" else _back(edges)
         name = prefix + part
         panel = Panel(edges, FRONT if part == "front" else BACK, (0.0, side * y, z["waist"] + 0.01), label="skirt")

@@ -16,7 +16,9 @@ import numpy as np
 
 from ..creases import Creases
 from ..mesh import Cloth, triangulate
-from .pattern import SEAM_EASE, Pattern, PatternError, SeamSide
+from scipy.spatial.transform import Rotation
+
+from .pattern import SEAM_EASE, Pattern, PatternError, SeamSide, _cross, polygon_area
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,17 +84,6 @@ def _uniform(lo: float, hi: float, length: float, spacing: float, inside=()) -> 
         m = _segments((b - a) * length, spacing)
         parts.append(a + (b - a) * np.arange(m) / m)
     return np.concatenate(parts)
-
-
-def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
-    """(3, 3) rotation by `angle` (rad) about the unit vector `axis` (right hand)."""
-    k = np.asarray(axis, float)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-
-
-def _cross2(a, b):
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
 def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 30.0,
@@ -179,12 +170,13 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
 
         # Mesh each piece; place it through the folds between it and the panel's middle piece.
         ids = []
-        for piece, (rotation, shift) in zip(pieces, _fold_placements(panel, pieces, fold_keys, key_uv)):
+        # the two pieces on either side of each fold (a fold's start is on those two only)
+        fold_sides = [[p for p, piece in enumerate(pieces) if keys[0] in piece] for keys in fold_keys]
+        for piece, (rotation, shift) in zip(pieces, _fold_placements(panel, pieces, fold_keys, fold_sides, key_uv)):
             loop = np.array([key_uv[k] for k in piece])
             # A piece narrower than two spacings (a pleat's strip between its folds) gets
             # points inside it: a bending stencil needs three rows of points across.
-            area = abs(0.5 * np.sum(_cross2(loop, np.roll(loop, -1, 0))))
-            width = 2 * area / np.sum(np.linalg.norm(loop - np.roll(loop, -1, 0), axis=1))
+            width = 2 * abs(polygon_area(loop)) / np.sum(np.linalg.norm(loop - np.roll(loop, -1, 0), axis=1))
             cloth = triangulate(loop, min(spacing, width / 2), grain=panel.grain, min_angle=min_angle,
                                 keep_outline=True)
             ids.append({key: offset + i for i, key in enumerate(piece)})
@@ -205,9 +197,8 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             where[(name, e_index)] = (np.append(f, 1.0), np.append(run, end_id))
 
         # each fold: its two sides joined like a seam, and a crease hinge per segment
-        all_faces = np.concatenate(faces[-len(pieces):])
-        for k, (fold, keys) in enumerate(zip(panel.folds, fold_keys)):
-            sides = [p for p, piece in enumerate(pieces) if keys[0] in piece]
+        all_faces, all_uv = np.concatenate(faces[-len(pieces):]), np.concatenate(uv)
+        for fold, keys, sides in zip(panel.folds, fold_keys, fold_sides):
             pair = np.array([[ids[sides[0]][key], ids[sides[1]][key]] for key in keys])
             n = len(keys) - 1
             w = np.full(n + 1, float(np.linalg.norm(fold.end - fold.start)) / n)
@@ -216,7 +207,7 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             lengths.append(w)
             owner.append(np.full(n + 1, -1))
             direction = fold.end - fold.start
-            hinges += _hinges(pair, all_faces, np.concatenate(uv), direction)
+            hinges += _hinges(pair, all_faces, all_uv, direction)
             hinge_angle += [fold.angle] * n
             hinge_length += [float(np.linalg.norm(direction)) / n] * n
             hinge_direction += [math.atan2(direction[1], direction[0])] * n
@@ -305,13 +296,13 @@ def _hinges(pair: np.ndarray, faces: np.ndarray, uv: np.ndarray, direction: np.n
             a0, a1 = pair[j, s], pair[j + 1, s]
             tri = faces[np.isin(faces, [a0, a1]).sum(1) == 2][0]  # the one triangle on the segment
             third = int(tri[(tri != a0) & (tri != a1)][0])
-            sides.append((_cross2(direction, uv[third] - uv[a0]) > 0, [int(a0), int(a1), third]))
+            sides.append((_cross(direction, uv[third] - uv[a0]) > 0, [int(a0), int(a1), third]))
         (left, first), (_, second) = sides
         hinges.append(first + second if left else second + first)
     return hinges
 
 
-def _fold_placements(panel, pieces, fold_keys, key_uv) -> list[tuple[np.ndarray, np.ndarray]]:
+def _fold_placements(panel, pieces, fold_keys, fold_sides, key_uv) -> list[tuple[np.ndarray, np.ndarray]]:
     """Each piece's rigid placement in the panel's flat frame, (3, 3) rotation and (3,)
     shift applied to (u, v, 0): the piece under the panel's centroid stays flat; every other
     is turned about the folds between it and that one, by each fold's angle less
@@ -319,20 +310,17 @@ def _fold_placements(panel, pieces, fold_keys, key_uv) -> list[tuple[np.ndarray,
     from matplotlib.path import Path
 
     loops = [np.array([key_uv[k] for k in piece]) for piece in pieces]
-    area = [abs(0.5 * np.sum(_cross2(p, np.roll(p, -1, 0)))) for p in loops]
+    area = [abs(polygon_area(p)) for p in loops]
     # the piece under the panel's centroid stays where the pattern places the panel (a
     # skirt panel's centre between its pleats), else the largest
     ring = panel.outline(64)
-    cross = _cross2(ring, np.roll(ring, -1, 0))
+    cross = _cross(ring, np.roll(ring, -1, 0))
     centroid = np.sum((ring + np.roll(ring, -1, 0)) * cross[:, None], 0) / (3 * np.sum(cross))
     under = [p for p, loop in enumerate(loops) if Path(loop).contains_point(centroid)]
     placed = {under[0] if under else int(np.argmax(area)): (np.eye(3), np.zeros(3))}
-    links = []
-    for fold, keys in zip(panel.folds, fold_keys):
-        links.append((fold, keys, [p for p, piece in enumerate(pieces) if keys[0] in piece]))
     while len(placed) < len(pieces):
         before = len(placed)
-        for fold, keys, (p, q) in links:
+        for fold, keys, (p, q) in zip(panel.folds, fold_keys, fold_sides):
             if (p in placed) == (q in placed):
                 continue
             parent, child = (p, q) if p in placed else (q, p)
@@ -343,9 +331,10 @@ def _fold_placements(panel, pieces, fold_keys, key_uv) -> list[tuple[np.ndarray,
             loop = pieces[child]
             i = loop.index(keys[0])
             beside = next(k for k in (loop[i - 1], loop[(i + 1) % len(loop)]) if k not in keys)
-            left = _cross2(end - start, key_uv[beside] - start) > 0
+            left = _cross(end - start, key_uv[beside] - start) > 0
             turn = math.copysign(min(abs(fold.angle), math.pi - PREFOLD_OPENING), fold.angle)
-            r = _rotation_about(axis, turn if left else -turn)  # a valley fold lifts the child to the front
+            # a valley fold lifts the child to the front
+            r = Rotation.from_rotvec((turn if left else -turn) * axis).as_matrix()
             pivot = np.append(start, 0.0)
             # x ↦ rotation (r (x − pivot) + pivot) + shift
             placed[child] = (rotation @ r, rotation @ (pivot - r @ pivot) + shift)

@@ -53,6 +53,11 @@ def _cross(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+def polygon_area(p: np.ndarray) -> float:
+    """Signed area of a closed polygon (M, 2), m² (> 0 counter-clockwise)."""
+    return 0.5 * float(np.sum(_cross(p, np.roll(p, -1, 0))))
+
+
 # ------------------------------------------------------------------------------ edges
 @dataclass(frozen=True, eq=False)
 class Edge(abc.ABC):
@@ -304,8 +309,7 @@ class Panel:
     @property
     def area(self) -> float:
         """Signed area of the outline, m² (> 0 counter-clockwise)."""
-        p = self.outline(DENSE)
-        return 0.5 * float(np.sum(_cross(p, np.roll(p, -1, 0))))
+        return polygon_area(self.outline(DENSE))
 
     def locate(self, point) -> tuple[int, float, float]:
         """Where a point lies on the outline: (edge index, fraction of its arc length, distance
@@ -371,10 +375,13 @@ def _check_folds(name: str, panel: Panel, size: float) -> None:
 
     ring = panel.outline(64)
     tol = (1e-6 * size) ** 2
+    def off(point) -> float:  # how far the point is off the outline, if beyond round-off
+        gap = panel.locate(point)[2]
+        return gap if gap > 1e-6 * size else 0.0
+
     for k, fold in enumerate(panel.folds):
         for which, point in (("start", fold.start), ("end", fold.end)):
-            gap = panel.locate(point)[2]
-            if gap > 1e-6 * size:
+            if gap := off(point):
                 raise PatternError(f"panel {name!r}: fold {k}'s {which} is {gap:.3g} m off the outline "
                                    "(a fold runs from outline to outline)")
         if np.linalg.norm(fold.end - fold.start) <= 1e-6 * size:
@@ -387,8 +394,7 @@ def _check_folds(name: str, panel: Panel, size: float) -> None:
                 raise PatternError(f"panel {name!r}: folds {j} and {k} cross or touch")
     for k, (a, b) in enumerate(panel.tacks):
         for point in (a, b):
-            gap = panel.locate(point)[2]
-            if gap > 1e-6 * size:
+            if gap := off(point):
                 raise PatternError(f"panel {name!r}: tack {k}'s point {tuple(np.round(point, 6))} is {gap:.3g} m "
                                    "off the outline")
 
