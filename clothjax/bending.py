@@ -231,6 +231,11 @@ class AbstractBending(AbstractElements):
     def hessian_values(self, fabric: Fabric) -> Float[Array, " M"]:
         """H[i, j] for each of `hessian_pairs`, N/m."""
 
+    @abc.abstractmethod
+    def abs_row_sums(self, fabric: Fabric, n_particles: int) -> Float[Array, " N"]:
+        """Σ_j |H_ij| for every particle i, or a bound on it, N/m: for Gershgorin bounds
+        without the assembled Hessian."""
+
     @classmethod
     @abc.abstractmethod
     def build(cls, cloth: Cloth, held: np.ndarray) -> "AbstractBending":
@@ -253,25 +258,39 @@ class Bending(AbstractBending):
         stencil: (E, 3, k) weights giving curvatures (1/m²) from the stencil's positions.
         rigidity: (E, 3, 3) row r's rigidity as a combination of w (dimensionless).
         area: (E,) rest area the element integrates over, m².
-        hessian_parts: (3, M) the values of Q_a on the pairs of `hessian_pairs`, 1/m².
+        rows: (N, w) the particles in each particle's row of the Hessian (padded with the
+            particle itself).
+        row_parts: (3, N, w) the values of Q_a on those entries (0 on padding), 1/m².
+
+    The gradient of the energy is H x on these rows (`_bending_energy`), the same as the
+    elements' (`rows` and `row_parts` are their Hessian: change them together).
     """
 
     index: Int[Array, "E k"]
     stencil: Float[Array, "E 3 k"]
     rigidity: Float[Array, "E 3 3"]
     area: Float[Array, " E"]
-    hessian_parts: Float[Array, "3 M"]
+    rows: Int[Array, "N w"]
+    row_parts: Float[Array, "3 N w"]
 
     def _element_energies(self, xe: Float[Array, "E k 3"], fabric: Fabric) -> Float[Array, " E"]:
         kappa = jnp.einsum("erk,ekc->erc", self.stencil, xe)
         rigidity = self.rigidity @ self.curvature_weights(fabric)  # (E, 3)
         return 0.5 * self.area * jnp.sum(rigidity * jnp.sum(kappa**2, -1), -1)
 
+    def energy(self, x, fabric):
+        return _bending_energy(x, self.curvature_weights(fabric), self.stencil, self.rigidity, self.area,
+                               self.index, self.rows, self.row_parts)
+
     def hessian_pairs(self, n_particles: int) -> np.ndarray:
-        return self.stiffness_parts(n_particles)[0]  # the order of `hessian_parts`
+        rows = np.asarray(self.rows)
+        return np.stack([np.repeat(np.arange(rows.shape[0]), rows.shape[1]), rows.ravel()], 1)
 
     def hessian_values(self, fabric: Fabric) -> Float[Array, " M"]:
-        return self.curvature_weights(fabric) @ self.hessian_parts
+        return jnp.einsum("a,anw->nw", self.curvature_weights(fabric), self.row_parts).ravel()
+
+    def abs_row_sums(self, fabric, n_particles):
+        return jnp.sum(jnp.abs(jnp.einsum("a,anw->nw", self.curvature_weights(fabric), self.row_parts)), 1)
 
     def stiffness_parts(self, n_particles: int) -> tuple[np.ndarray, np.ndarray]:
         """The Hessian's constant parts on the host: particle pairs (M, 2) (both orders and
@@ -356,8 +375,66 @@ class Bending(AbstractBending):
         elements = dict(index=jnp.asarray(index, dtype=jnp.int32), stencil=jnp.asarray(stencil),
                         rigidity=jnp.asarray(np.concatenate([tri_rigidity, edge_rigidity])),
                         area=jnp.asarray(np.concatenate([tri_area, e_area])))
-        _, parts = cls(**elements, hessian_parts=jnp.zeros((3, 0))).stiffness_parts(n)
-        return cls(**elements, hessian_parts=jnp.asarray(parts))
+        pairs, parts = cls(**elements, rows=jnp.zeros((n, 0), jnp.int32),
+                           row_parts=jnp.zeros((3, n, 0))).stiffness_parts(n)
+        rows, row_parts = _by_rows(n, pairs, parts)
+        return cls(**elements, rows=jnp.asarray(rows, dtype=jnp.int32), row_parts=jnp.asarray(row_parts))
+
+
+def _by_rows(n: int, pairs: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Entries (i, j) with values (3, M) as padded rows: columns (n, w) (padding: i
+    itself) and values (3, n, w) (padding: 0)."""
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    i, j, values = pairs[order, 0], pairs[order, 1], values[:, order]
+    counts = np.bincount(i, minlength=n)
+    width = int(counts.max(initial=1))
+    slot = np.arange(len(i)) - np.repeat(np.cumsum(counts) - counts, counts)
+    rows = np.repeat(np.arange(n)[:, None], width, 1)
+    rows[i, slot] = j
+    row_values = np.zeros((values.shape[0], n, width))
+    row_values[:, i, slot] = values
+    return rows, row_values
+
+
+def _rows_times(values: Float[Array, "N w"], rows: Int[Array, "N w"], x: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
+    """H x for a matrix given by its padded rows."""
+    return jnp.einsum("nw,nwc->nc", values, x[rows])
+
+
+def _element_sum(x, weights, stencil, rigidity, area, index):
+    """Σ_e ½ A_e Σ_r (rigidity[e, r] · w) |stencil[e, r] · x_e|², J."""
+    kappa = jnp.einsum("erk,ekc->erc", stencil, x[index])
+    return 0.5 * jnp.sum(area[:, None] * (rigidity @ weights) * jnp.sum(kappa**2, -1))
+
+
+@jax.custom_jvp
+def _bending_energy(x, weights, stencil, rigidity, area, index, rows, row_parts):
+    """`Bending`'s energy, J: summed over the elements (exact, and zero on flat states to
+    round-off), with the derivative in x written out as H x on the Hessian's padded rows
+    (a gather per row). Autodiff of the element sums would transpose their gathers into
+    scatters, which XLA runs slowly on a CPU: 8× slower gradients and Hessian–vector
+    products at 10⁴ particles. The derivatives in the other arguments are the element
+    sums' own (`rows`, `row_parts` enter only through H)."""
+    return _element_sum(x, weights, stencil, rigidity, area, index)
+
+
+def _bending_energy_jvp(primals, tangents):
+    x, weights, stencil, rigidity, area, index, rows, row_parts = primals
+    dx, dweights, dstencil, drigidity, darea, _, _, _ = tangents
+    zero = lambda t: isinstance(t, jax.custom_derivatives.SymbolicZero)
+    e = _element_sum(x, weights, stencil, rigidity, area, index)
+    de = jnp.zeros((), e.dtype)
+    if not zero(dx):  # (differentiated again, H x gives the second derivatives)
+        hx = _rows_times(jnp.einsum("a,anw->nw", weights, row_parts), rows, x)
+        de = de + jnp.vdot(hx, dx)
+    others = [(a, t) for a, t in zip((weights, stencil, rigidity, area), (dweights, dstencil, drigidity, darea))]
+    if not all(zero(t) for _, t in others):
+        inst = [jnp.zeros_like(a) if zero(t) else t for a, t in others]
+        de = de + jax.jvp(lambda *a: _element_sum(x, *a, index), [a for a, _ in others], inst)[1]
+    return e, de
+
+
+_bending_energy.defjvp(_bending_energy_jvp, symbolic_zeros=True)
 
 
 def _pairs_and_values(parts: list[sp.csr_matrix]) -> tuple[np.ndarray, np.ndarray]:
@@ -442,12 +519,22 @@ class StructuredBending(AbstractBending):
         return np.stack(np.broadcast_arrays(index[:, :, None], index[:, None, :]), -1).reshape(-1, 2)
 
     def hessian_values(self, fabric: Fabric) -> Float[Array, " M"]:
+        return self.element_hessians(fabric).ravel()
+
+    def element_hessians(self, fabric: Fabric) -> Float[Array, "E 6 6"]:
+        """Each element's Hessian over its stencil (times I₃), N/m."""
         # The energy is quadratic: Hessian = A (Sᵀ W S) ⊗ I₃, independent of x.
         s = self.stencils(fabric)
-        return (self.area[:, None, None] * jnp.einsum("eak,a,eal->ekl", s, self.curvature_weights(fabric), s)).ravel()
+        return self.area[:, None, None] * jnp.einsum("eak,a,eal->ekl", s, self.curvature_weights(fabric), s)
+
+    def abs_row_sums(self, fabric, n_particles):  # a bound: the elements' rows summed
+        return jnp.zeros(n_particles).at[self.index].add(jnp.sum(jnp.abs(self.element_hessians(fabric)), -1))
 
     @classmethod
-    def build(cls, cloth: Cloth, held: np.ndarray) -> "StructuredBending":
+    def build(cls, cloth: Cloth, held: np.ndarray, strict: bool = True) -> "StructuredBending":
+        """The bending elements of `cloth` with the particles `held` (N,) fixed. With
+        `strict=False` (a preconditioner's stand-in for `Bending`) a triangle whose six
+        points admit no quadratic is left out instead of raising `MeshError`."""
         faces, uv = cloth.faces, cloth.uv
         face_held = held[faces].all(1)
         keep = np.nonzero(~held[faces].all(1))[0]
@@ -509,10 +596,13 @@ class StructuredBending(AbstractBending):
         free_rhs[:, rows, np.arange(3)] = kind == 0
 
         cond = np.linalg.cond(M)
-        if not np.all(cond < 1e10):
+        well_posed = cond < 1e10
+        if strict and not np.all(well_posed):
             bad = keep[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))]
             raise MeshError(f"degenerate bending stencil at triangle {int(bad)} (badly shaped or folded mesh)")
-        Minv = np.linalg.inv(M)
+        Minv = np.linalg.inv(np.where(well_posed[:, None, None], M, np.eye(6)))
+        area = np.where(well_posed, area, 0.0)
+        kind = np.where(well_posed[:, None], kind, 2)  # (no free slopes to solve for)
         scale = 1.0 / ell**2
         return cls(
             index=jnp.asarray(np.concatenate([tri, flap], 1)),

@@ -97,7 +97,11 @@ class Trajectory(eqx.Module):
 def stable_time_step(scene: Scene, fabric: Fabric) -> Float[Array, ""]:
     """A conservative explicit time-step limit, s: 2 / ω_max with ω_max² bounded by the
     Gershgorin row sums of M⁻¹K at the start shape."""
-    rows = scene.layout.abs_row_sums(scene.tangent_stiffness(scene.positions, fabric))
+    if scene.bending_preconditioner is None:
+        rows = scene.layout.abs_row_sums(scene.tangent_stiffness(scene.positions, fabric))
+    else:  # the assembled stiffness holds a stand-in for the bending: take the bending's own rows
+        rows = scene.layout.abs_row_sums(scene.tangent_stiffness(scene.positions, fabric, scene.layout.zeros()))
+        rows = rows + jnp.repeat(scene.bending.abs_row_sums(fabric, scene.n_particles)[scene.free], 3)
     m = jnp.repeat(scene.mass(fabric)[scene.free], 3)
     return 2.0 / jnp.sqrt(jnp.max(rows / m))
 

@@ -55,6 +55,8 @@ class Scene(eqx.Module):
         free: (n,) indices of the free particles, in the solver's (band) order.
         area: (N,) lumped rest area of each particle, m² (mass = fabric.density × area).
         stretch_shear, bending: the cloth's spring sets (None in a pure spring net).
+        bending_preconditioner: a bending on narrower stencils whose Hessian stands in for
+            `bending`'s in the factorised tangent stiffness, or None (bending's own).
         springs: explicit pair springs (seams, user springs, a classic mass-spring net) or
             None, in the layout that evaluates them fastest (`Springs.by_offset`).
         creases: pressed folds (`Creases`: a pleat's folds) or None.
@@ -70,6 +72,7 @@ class Scene(eqx.Module):
     area: Float[Array, " N"]
     stretch_shear: StretchShear | None
     bending: AbstractBending | None
+    bending_preconditioner: AbstractBending | None
     springs: AbstractSprings | None
     creases: Creases | None
     contact: Contact | None
@@ -105,6 +108,7 @@ class Scene(eqx.Module):
         ordering_uv: ArrayLike | None = None,
         solver: str = "auto",
         bending: str = "consistent",
+        preconditioner: str = "auto",
         self_collision: float | None = None,
         self_collision_stiffness: float | None = None,
         self_collision_margin: float | None = None,
@@ -141,6 +145,12 @@ class Scene(eqx.Module):
                 "structured" (`StructuredBending`: the six-particle stencils, second-order
                 on structured grids and polar discs only, with factors 2–4× cheaper; the
                 lab scenes use it on their own structured meshes).
+            preconditioner: the bending Hessian inside the factorised tangent stiffness
+                (the Newton steps' and implicit gradients' preconditioner; their CG uses the
+                exact Hessian, so this changes speed, not results): "exact", "structured"
+                (`StructuredBending`'s six-particle stencils standing in for `Bending`'s
+                wider ones: factors ~4× cheaper) or "auto": structured with the sparse
+                solver and consistent bending, exact otherwise.
             self_collision: the cloth's thickness h (m) to keep its layers apart by
                 (`SelfCollision`; the explicit springs' pairs count as joined: seams), or
                 None for none.
@@ -151,6 +161,8 @@ class Scene(eqx.Module):
         """
         if solver not in ("auto", "banded", "sparse"):
             raise ValueError(f"solver must be 'auto', 'banded' or 'sparse', got {solver!r}")
+        if preconditioner not in ("auto", "exact", "structured"):
+            raise ValueError(f"preconditioner must be 'auto', 'exact' or 'structured', got {preconditioner!r}")
         n_all = cloth.n_particles
         if positions is None:
             positions = np.concatenate([cloth.uv, np.zeros((n_all, 1))], 1)
@@ -198,7 +210,19 @@ class Scene(eqx.Module):
         reference_uv = reference_uv[free] @ np.array([[cos, -sin], [sin, cos]])  # turned back by the angle
         order, width = band_ordering(len(free), pairs, reference_uv)
         n_dof, bandwidth = 3 * len(free), 3 * width + 2
-        if solver == "banded" or (solver == "auto" and n_dof * bandwidth**2 <= BANDED_LIMIT):
+        banded = solver == "banded" or (solver == "auto" and n_dof * bandwidth**2 <= BANDED_LIMIT)
+        if preconditioner == "auto":
+            preconditioner = "structured" if not banded and isinstance(bending, Bending) else "exact"
+        bending_preconditioner = None
+        if membrane and preconditioner == "structured" and not isinstance(bending, StructuredBending):
+            bending_preconditioner = StructuredBending.build(cloth, held, strict=False)
+            bending_pairs = index_sets[1] = bending_preconditioner.hessian_pairs(n_all)
+            pairs = local[np.concatenate([_element_pairs(ix) for ix in index_sets])]
+            pairs = pairs[(pairs >= 0).all(1) & (pairs[:, 0] != pairs[:, 1])]
+            if banded:
+                order, width = band_ordering(len(free), pairs, reference_uv)
+                bandwidth = 3 * width + 2
+        if banded:
             free = free[order]
             layout = BandedLayout(n_dof=n_dof, bandwidth=bandwidth)
         else:  # CHOLMOD orders the unknowns itself; the particles keep the mesh's order
@@ -236,6 +260,7 @@ class Scene(eqx.Module):
             area=jnp.asarray(area),
             stretch_shear=stretch_shear,
             bending=bending,
+            bending_preconditioner=bending_preconditioner,
             springs=springs,
             creases=creases,
             contact=contact,
@@ -314,8 +339,9 @@ class Scene(eqx.Module):
         flat = self.layout.zeros()
         if self.bending is None:
             return flat
+        bending = self.bending if self.bending_preconditioner is None else self.bending_preconditioner
         # H ⊗ I₃ with H on the pairs of `hessian_pairs`
-        return flat.at[self.bending_slots].add(self.bending.hessian_values(fabric)[:, None])
+        return flat.at[self.bending_slots].add(bending.hessian_values(fabric)[:, None])
 
     def tangent_stiffness(self, x: Float[Array, "N 3"], fabric: Fabric,
                           constant: Float[Array, " size"] | None = None) -> Float[Array, " size"]:

@@ -5,7 +5,9 @@ stationary point of the potential energy E. `settle` finds a minimum of E over t
 particles by a damped, inexact Newton method:
 
 - the tangent stiffness (a positive semi-definite approximation of ∇²E) plus μM is
-  factorised by banded Cholesky (`clothjax.banded`: O(n b²), no dense Jacobian);
+  factorised by banded Cholesky (`clothjax.banded`: O(n b²), no dense Jacobian) or
+  CHOLMOD (`clothjax.sparse`), with a narrower bending standing in for the exact one
+  where the scene says so (`Scene.bending_preconditioner`);
 - that factor preconditions a few CG iterations on the exact Hessian + μM (matrix-free
   Hessian–vector products by `jax.jvp`), which restores Newton's fast local convergence
   where the tangent stiffness drops compression terms (folding cloth);

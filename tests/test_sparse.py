@@ -85,3 +85,29 @@ def test_settle_does_not_depend_on_particle_order(cotton):
 def test_scene_rejects_unknown_solver():
     with pytest.raises(ValueError, match="solver"):
         cj.Scene.build(cj.mesh.rectangle(0.1, 0.1, 0.05), solver="dense")
+
+
+def test_structured_preconditioner_changes_speed_not_results(cotton):
+    """The six-particle bending stands in for the consistent one only inside the factor:
+    the drape and its implicit gradient are those of the exact Hessian."""
+    fabric = cotton.replace(bend=jnp.array([2e-5, 1e-5]))
+    cloth, _ = lab.cantilever_scene(0.05, 0.025, "warp", None, "delaunay", 1)
+    held = cloth.uv[:, 0] <= 1e-9
+    x0 = lab.cantilever_start(cloth, fabric, 0.05, 0.0)
+    scenes = {p: cj.Scene.build(cloth, held=held, solver="sparse", preconditioner=p) for p in ("exact", "structured")}
+    assert scenes["exact"].bending_preconditioner is None
+    assert isinstance(scenes["structured"].bending_preconditioner, cj.StructuredBending)
+    assert scenes["structured"].layout.nnz < 0.6 * scenes["exact"].layout.nnz
+    tip = lambda scene, f: cj.settle(scene, f, x0).positions[:, 2].min()
+    values = {p: jax.value_and_grad(tip, argnums=1)(s, fabric) for p, s in scenes.items()}
+    np.testing.assert_allclose(values["structured"][0], values["exact"][0], atol=1e-9)
+    np.testing.assert_allclose(values["structured"][1].bend, values["exact"][1].bend, rtol=1e-6)
+    # the explicit step bound still sees the consistent bending, not its stand-in (summing
+    # the bending's rows apart from the membrane's can only make it more conservative)
+    bound, exact = (float(cj.stable_time_step(scenes[p], fabric)) for p in ("structured", "exact"))
+    assert 0.99 * exact <= bound <= exact
+
+
+def test_scene_rejects_unknown_preconditioner():
+    with pytest.raises(ValueError, match="preconditioner"):
+        cj.Scene.build(cj.mesh.rectangle(0.1, 0.1, 0.05), preconditioner="jacobi")
