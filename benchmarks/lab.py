@@ -9,7 +9,7 @@
 Items: cantilever and Cusick settle and gradient (Cusick also on an irregular disc,
 `cusick-delaunay`); chord-angle errors against the heavy elastica on the grid and on
 jittered Delaunay strips (`elastica-delaunay[:SEED]`, 5 and 2.5 mm); with --sheets, a 1 m
-cotton sheet pinned on a 30 cm sphere (`sheet:SPACING[:SOLVER[:BENDING]]`, 10⁴ and 4·10⁴ particles); vmapped batches of 1, 8 and 64 fabrics (cantilever; Cusick 1 and 8, 64 with
+cotton sheet pinned on a 30 cm sphere (`sheet:SPACING[:SOLVER[:BENDING[:PRECONDITIONER]]]`, 10⁴ and 4·10⁴ particles); vmapped batches of 1, 8 and 64 fabrics (cantilever; Cusick 1 and 8, 64 with
 --big) with their per-fabric time and throughput relative to one fabric at a time; a full
 fit (a warp strip scan, free bend, from a 2.5x wrong start). Each item runs in its own
 process, so its `peak_rss_mb` is its own peak resident memory (including JAX and its
@@ -61,7 +61,7 @@ def elastica(resolution=None, mesh="grid", mesh_seed=0):
           "chord_angle_error_deg": errors, "max_abs_error_deg": max(abs(e) for e in errors.values())})
 
 
-def sheet(spacing: float, solver: str, bending: str = "consistent", gradient: bool = True):
+def sheet(spacing: float, solver: str, bending: str = "consistent", gradient: bool = True, preconditioner: str = "auto"):
     """A 1 m × 1 m cotton sheet pinned at its centre on top of a 30 cm-radius sphere.
 
     Settled once (too long to repeat): `settle_s` runs from the first Newton step to the end,
@@ -74,7 +74,8 @@ def sheet(spacing: float, solver: str, bending: str = "consistent", gradient: bo
     held = np.linalg.norm(uv, axis=1) < 1e-9
     sphere = cj.Sphere((0.0, 0.0, -0.3 - 5e-4), 0.3)
     t0 = time.perf_counter()
-    scene = cj.Scene.build(cloth, held=held, colliders=(sphere,), solver=solver, bending=bending)
+    scene = cj.Scene.build(cloth, held=held, colliders=(sphere,), solver=solver, bending=bending,
+                           preconditioner=preconditioner)
     build_s = time.perf_counter() - t0
     first = []
 
@@ -89,6 +90,7 @@ def sheet(spacing: float, solver: str, bending: str = "consistent", gradient: bo
     drape = jax.block_until_ready(cj.settle(scene, cotton, max_steps=1000, throw=False, progress=progress))
     total = time.perf_counter() - t0
     record = {"scene": "sheet-on-sphere", "spacing_m": spacing, "solver": solver, "bending": bending,
+              "preconditioner": "exact" if scene.bending_preconditioner is None else "structured",
               "particles": cloth.n_particles,
               "layout": type(scene.layout).__name__, "build_s": build_s, "newton_steps": int(drape.steps),
               "converged": bool(drape.converged), "settle_s": time.perf_counter() - first[0] if first else total,
@@ -188,9 +190,9 @@ def run_item(item: str, args) -> None:
     elif name in ("cusick", "cusick-delaunay"):
         cusick(args.repeat, seeds=tuple(int(s) for s in args.seeds.split(",")),
                mesh="delaunay" if name == "cusick-delaunay" else "polar")
-    elif name == "sheet":  # sheet:SPACING[:SOLVER[:BENDING]], e.g. sheet:0.01:sparse:structured
-        spacing, solver, bending = (size.split(":") + ["", "", ""])[:3]
-        sheet(float(spacing or 0.01), solver or "auto", bending or "consistent")
+    elif name == "sheet":  # sheet:SPACING[:SOLVER[:BENDING[:PRECONDITIONER]]], e.g. sheet:0.01:sparse::exact
+        spacing, solver, bending, preconditioner = (size.split(":") + ["", "", "", ""])[:4]
+        sheet(float(spacing or 0.01), solver or "auto", bending or "consistent", preconditioner=preconditioner or "auto")
     elif name in ("batch-cantilever", "batch-cusick"):
         batch(name.removeprefix("batch-"), int(size or 1), args.repeat)
     elif name == "fit-cantilever":

@@ -147,9 +147,12 @@ class Scene(eqx.Module):
                 lab scenes use it on their own structured meshes).
             preconditioner: the bending Hessian inside the factorised tangent stiffness
                 (the Newton steps' and implicit gradients' preconditioner; their CG uses the
-                exact Hessian, so this changes speed, not results): "exact", "structured"
+                exact Hessian, so the drape is an equilibrium of the same energy either way,
+                though where there are several, e.g. fold patterns, the Newton path may
+                reach another, and the gradient is the same): "exact", "structured"
                 (`StructuredBending`'s six-particle stencils standing in for `Bending`'s
-                wider ones: factors ~4× cheaper) or "auto": structured with the sparse
+                wider ones: half the nonzeros, factors 2–3.5× cheaper at 10⁴ particles, but
+                more Newton steps) or "auto": structured with the sparse
                 solver and consistent bending, exact otherwise.
             self_collision: the cloth's thickness h (m) to keep its layers apart by
                 (`SelfCollision`; the explicit springs' pairs count as joined: seams), or

@@ -144,7 +144,8 @@ def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_g
 
 
 def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float, max_steps: int,
-              progress: Callable | None, cg_steps: int = 8, reuse: int = 2, max_move: float | None = None):
+              progress: Callable | None, cg_steps: int | None = None, reuse: int = 2,
+              max_move: float | None = None):
     """Minimise the potential energy over the free particles.
 
     Outer iterations factorise the tangent stiffness + μM; inner iterations reuse that
@@ -152,7 +153,15 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
     inexact Newton method), each followed by a line search, until a step is poor or
     `reuse` steps have been taken. Factorisations dominate the cost; gradients, Hessian–
     vector products and energies are cheap next to them.
+
+    CG takes at most `cg_steps` iterations: 8, or 16 where the factor holds a stand-in for
+    the bending (`Scene.bending_preconditioner`). Measured on the skirt sewn at 2 cm,
+    16 iterations took 261 Newton steps against 8's 353 (67 s against 76 s; 32: 274
+    steps), at 1 cm 414 against 583 (239 s against 284 s); with the exact bending in the
+    factor, 16 gained less (308 steps against 331).
     """
+    if cg_steps is None:
+        cg_steps = 8 if scene.bending_preconditioner is None else 16
     scene = scene.with_contacts(scene.expand(q0))
     if scene.self_collision is not None:
         # no pair outside the candidates found before a step can come into contact in it

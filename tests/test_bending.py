@@ -1,5 +1,6 @@
 """Bending on any triangulation: exactness, invariances, the Hessian parts, convergence."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -93,3 +94,26 @@ def test_irregular_cantilever_matches_heavy_elastica(gamma):
     drape = lab.cantilever(fabric, mesh="delaunay", mesh_seed=1)
     error = float(lab.chord_angle(drape)) - heavy_elastica_chord_angle(gamma)
     assert abs(error) < 0.5, error
+
+
+def test_bending_derivatives_on_rows_match_the_elements():
+    """The energy's x-derivative is H x on the Hessian's padded rows; every derivative
+    (batched over fabrics, mixed second ones, in the elements' own leaves) is the element
+    sums' own."""
+    cloth = irregular()
+    bend = cj.Bending.build(cloth, cloth.uv[:, 0] <= 1e-9)
+    x = jnp.asarray(flat(cloth)) + 1e-3 * jnp.asarray(np.random.default_rng(4).normal(size=(cloth.n_particles, 3)))
+    fabric = lambda b: FABRIC.replace(bend=b)
+    on_rows = lambda y, b: bend.energy(y, fabric(b))
+    summed = lambda y, b: jnp.sum(bend.energies(y, fabric(b)))
+    bends = jnp.array([[2e-5, 5e-6], [1e-5, 3e-5]])
+    for a, b in zip(jax.vmap(jax.grad(on_rows, argnums=(0, 1)), (None, 0))(x, bends),
+                    jax.vmap(jax.grad(summed, argnums=(0, 1)), (None, 0))(x, bends)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(b))))
+    mixed = lambda energy: jax.grad(lambda b: jnp.sum(jax.grad(energy)(x, b) ** 2))(bends[0])
+    np.testing.assert_allclose(mixed(on_rows), mixed(summed), rtol=1e-9)
+    leaves = lambda energy: eqx.filter_grad(energy)(bend)
+    a = leaves(lambda m: m.energy(x, FABRIC))
+    b = leaves(lambda m: jnp.sum(m.energies(x, FABRIC)))
+    for name in ("stencil", "area", "rigidity"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9, atol=1e-30)

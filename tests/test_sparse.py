@@ -87,7 +87,7 @@ def test_scene_rejects_unknown_solver():
         cj.Scene.build(cj.mesh.rectangle(0.1, 0.1, 0.05), solver="dense")
 
 
-def test_structured_preconditioner_changes_speed_not_results(cotton):
+def test_structured_preconditioner_gives_the_same_drape_and_gradient(cotton):
     """The six-particle bending stands in for the consistent one only inside the factor:
     the drape and its implicit gradient are those of the exact Hessian."""
     fabric = cotton.replace(bend=jnp.array([2e-5, 1e-5]))
