@@ -274,9 +274,7 @@ class Bending(AbstractBending):
     row_parts: Float[Array, "3 N w"]
 
     def _element_energies(self, xe: Float[Array, "E k 3"], fabric: Fabric) -> Float[Array, " E"]:
-        kappa = jnp.einsum("erk,ekc->erc", self.stencil, xe)
-        rigidity = self.rigidity @ self.curvature_weights(fabric)  # (E, 3)
-        return 0.5 * self.area * jnp.sum(rigidity * jnp.sum(kappa**2, -1), -1)
+        return _element_energies(xe, self.curvature_weights(fabric), self.stencil, self.rigidity, self.area)
 
     def energy(self, x, fabric):
         return _bending_energy(x, self.curvature_weights(fabric), self.stencil, self.rigidity, self.area,
@@ -401,10 +399,14 @@ def _rows_times(values: Float[Array, "N w"], rows: Int[Array, "N w"], x: Float[A
     return jnp.einsum("nw,nwc->nc", values, x[rows])
 
 
+def _element_energies(xe, weights, stencil, rigidity, area):
+    """½ A_e Σ_r (rigidity[e, r] · w) |stencil[e, r] · x_e|² for every element (E,), J."""
+    kappa = jnp.einsum("erk,ekc->erc", stencil, xe)
+    return 0.5 * area * jnp.sum((rigidity @ weights) * jnp.sum(kappa**2, -1), -1)
+
+
 def _element_sum(x, weights, stencil, rigidity, area, index):
-    """Σ_e ½ A_e Σ_r (rigidity[e, r] · w) |stencil[e, r] · x_e|², J."""
-    kappa = jnp.einsum("erk,ekc->erc", stencil, x[index])
-    return 0.5 * jnp.sum(area[:, None] * (rigidity @ weights) * jnp.sum(kappa**2, -1))
+    return jnp.sum(_element_energies(x[index], weights, stencil, rigidity, area))
 
 
 @jax.custom_jvp
