@@ -5,18 +5,24 @@ import jax
 # Static drapes balance stretch stiffnesses of ~10⁴ N/m against gravity forces of ~10⁻⁵ N
 # per particle: the membrane strains (~10⁻⁴) are only resolved in double precision.
 jax.config.update("jax_enable_x64", True)
-# The banded factorisations run on the host through callbacks. With CPU async dispatch, a
-# `pure_callback` can wait for one of its own argument buffers while holding XLA's only
-# worker thread, and the solve hangs for good (seen here on one core, in 2 of 3 Cusick runs;
-# jax-ml/jax#25861). The solves now use `buffer_callback`, which does not copy its
-# arguments, and the fits' optimiser still calls back with `pure_callback`; synchronous
-# dispatch costs nothing measurable for our jitted calls, so it stays as the guard.
+# The banded factorisations run on the host. With CPU async dispatch, a `pure_callback`
+# can wait for one of its own argument buffers while holding XLA's only worker thread, and
+# the solve hangs for good (seen here on one core, in 2 of 3 Cusick runs; jax-ml/jax#25861).
+# The solves now call FFI targets (`clothjax.hostcall`), which do not copy their arguments,
+# and the fits' optimiser still calls back with `pure_callback`; synchronous dispatch costs
+# nothing measurable for our jitted calls, so it stays as the guard.
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 __version__ = "0.1.0"
 
+from .compiled import persistent_cache  # noqa: E402
+
+# Compiled programs are kept between processes (in ~/.cache/clothjax/jax; CLOTHJAX_CACHE
+# names another directory, or "off"): a second run loads what the first compiled.
+persistent_cache()
+
 from . import garment, lab, mesh, sweep  # noqa: E402
-from .compiled import LRUJit, lru_jit  # noqa: E402
+from .compiled import LRUJit, cache_directory, lru_jit  # noqa: E402
 from .constraints import limit_elongation  # noqa: E402
 from .collision import SelfCollision, crossings, point_triangle_distance  # noqa: E402
 from .creases import CREASE_WIDTH, Creases, fold_angles  # noqa: E402
@@ -28,12 +34,12 @@ from .elements import AbstractElements, AbstractSprings, OffsetSprings, Springs,
 from .fabric import GRAVITY, Fabric, named_fabrics  # noqa: E402
 from .mesh import Cloth, MeshError  # noqa: E402
 from .scene import Scene  # noqa: E402
-from .solve import Equilibrium, settle  # noqa: E402
+from .solve import Equilibrium, SettleError, settle  # noqa: E402
 
 __all__ = [
-    "LRUJit", "lru_jit",
+    "LRUJit", "cache_directory", "lru_jit", "persistent_cache",
     "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "CREASE_WIDTH", "Capsule", "Cloth", "Collider", "Contact", "Creases", "Drape",
-    "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "SelfCollision", "Sphere", "Springs", "StretchShear", "StructuredBending",
+    "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "SelfCollision", "SettleError", "Sphere", "Springs", "StretchShear", "StructuredBending",
     "SupportDisc", "SymplecticEuler", "Trajectory", "cloth_term", "crossings", "fold_angles", "garment", "lab", "limit_elongation", "load", "mesh",
     "named_fabrics", "point_triangle_distance", "settle", "simulate", "stable_time_step", "sweep", "total_energy", "vector_field",
 ]

@@ -10,10 +10,11 @@ Storage is LAPACK's lower band format transposed, flattened: entry (p, q), p ≥
 n × n matrix is at q·(b + 1) + (p − q), so that the (n, b + 1) array is LAPACK's (b + 1, n)
 column-major band array without a copy; one extra scratch slot absorbs entries that are
 not stored (the upper triangle and fixed degrees of freedom). The factorisation and solves call LAPACK's banded
-Cholesky (dpbtrf / dpbtrs, via SciPy) through `jax.experimental.buffer_callback`, which
-hands LAPACK XLA's own buffers (`pure_callback` copies every operand: 4.5 MB per solve of a
-Cusick drape's factor, 3/4 of the solve's time): XLA has no banded Cholesky, and LAPACK's
-is 4× faster on CPU than a blocked one written in JAX. They are
+Cholesky (dpbtrf / dpbtrs, via SciPy) as XLA FFI targets (`clothjax.hostcall`), which
+hand LAPACK XLA's own buffers (`pure_callback` copies every operand: 4.5 MB per solve of a
+Cusick drape's factor, 3/4 of the solve's time) and, unlike a Python callback, leave the
+programs that call them cacheable across processes: XLA has no banded Cholesky, and
+LAPACK's is 4× faster on CPU than a blocked one written in JAX. They are
 never differentiated (gradients come from the implicit function theorem), work under
 `jit` and `vmap` (one call per batch member).
 """
@@ -25,11 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
-from jax.experimental.buffer_callback import buffer_callback
 from jaxtyping import Array, Float, Int
 from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 from threadpoolctl import threadpool_limits
+
+from .hostcall import HostFunction
 
 
 class BandedLayout(eqx.Module):
@@ -79,22 +81,26 @@ class BandedLayout(eqx.Module):
         return flat[:-1].reshape(self.n_dof, self.bandwidth + 1)
 
 
-def _host_factor(ctx, out, band):
+def _host_factor(args, results):
     # (n, b+1) C-ordered is LAPACK's (b+1, n) column-major band, so the factor is computed
     # in place in the output buffer: one copy of the band. One BLAS thread: XLA's threads
-    # are busy around the callback, and OpenBLAS threads competing with them make dpbtrf
+    # are busy around the call, and OpenBLAS threads competing with them make dpbtrf
     # tens of times slower.
-    factor, ok = (np.asarray(a) for a in out)
-    factor[...] = np.asarray(band)
+    (band,), (factor, ok) = args, results
+    factor[...] = band
     with threadpool_limits(limits=1, user_api="blas"):
         _, info = lapack.dpbtrf(factor.T, lower=1, overwrite_ab=1)
     ok[...] = info == 0
 
 
-def _host_solve(ctx, out, factor, b):
-    x = np.asarray(out)
-    x[...] = np.asarray(b)
-    lapack.dpbtrs(np.asarray(factor).T, x, lower=1, overwrite_b=1)
+def _host_solve(args, results):
+    (factor, b), (x,) = args, results
+    x[...] = b
+    lapack.dpbtrs(factor.T, x, lower=1, overwrite_b=1)
+
+
+_factorise = HostFunction("clothjax_banded_cholesky", _host_factor)
+_solve = HostFunction("clothjax_banded_solve", _host_solve)
 
 
 class BandedCholesky(eqx.Module):
@@ -105,18 +111,14 @@ class BandedCholesky(eqx.Module):
 
     def solve(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
         """A⁻¹ b."""
-        solve = buffer_callback(_host_solve, jax.ShapeDtypeStruct(b.shape, jnp.float64), vmap_method="sequential")
-        return solve(self.factor, b.astype(jnp.float64))
+        return _solve(jax.ShapeDtypeStruct(b.shape, jnp.float64), self.factor, b.astype(jnp.float64))
 
 
 def cholesky(layout: BandedLayout, flat: Float[Array, " size"]) -> BandedCholesky:
     """Factorise the symmetric banded matrix stored in `flat`."""
     band = layout.band(flat).astype(jnp.float64)
-    factorise = buffer_callback(
-        _host_factor, (jax.ShapeDtypeStruct(band.shape, jnp.float64), jax.ShapeDtypeStruct((), jnp.bool_)),
-        vmap_method="sequential",
-    )
-    factor, ok = factorise(band)
+    factor, ok = _factorise((jax.ShapeDtypeStruct(band.shape, jnp.float64), jax.ShapeDtypeStruct((), jnp.bool_)),
+                            band)
     return BandedCholesky(factor, ok)
 
 

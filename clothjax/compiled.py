@@ -1,4 +1,4 @@
-"""Compiled programs kept within bounds: a least-recently-used cache of `eqx.filter_jit`.
+"""Compiled programs: kept within bounds in a process, and kept on disk between processes.
 
 jax keeps every program it compiles for as long as the jitted function lives, and each
 holds memory and about 2,000 memory mappings (a fit's about 9,000): a process that fits
@@ -6,13 +6,22 @@ strips of many mesh sizes would run into Linux's `vm.max_map_count` (65,530) aft
 dozen and abort. `lru_jit` compiles like `eqx.filter_jit` but keeps the programs of at
 most `maxsize` argument structures (shapes, dtypes, static values), dropping the least
 recently used one's, which frees its memory and mappings.
+
+Between processes, jax's own persistent compilation cache keeps the programs that took
+long to compile (`persistent_cache`, turned on when clothjax is imported): a second
+`clothjax demo`, a sweep's worker processes and every later script load the settle,
+gradient and fit programs instead of compiling them again (tracing them still takes its
+time). The solvers' host functions are FFI targets (`clothjax.hostcall`) so that the
+programs calling them can be cached at all.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 from collections import OrderedDict
 from collections.abc import Callable
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -87,3 +96,44 @@ def lru_jit(fn: Callable | None = None, *, maxsize: int = MAX_PROGRAMS):
     if fn is None:
         return lambda f: LRUJit(f, maxsize)
     return LRUJit(fn, maxsize)
+
+
+CACHE_VARIABLE = "CLOTHJAX_CACHE"
+"""Environment variable naming the directory of the persistent compilation cache, or `off`."""
+
+CACHE_MIN_COMPILE_SECONDS = 0.5
+"""Programs that compile faster than this are not written to the persistent cache (loading
+them would gain nothing: the small eager operations)."""
+
+_OFF = ("", "0", "off", "no", "false", "none")
+
+
+def cache_directory() -> Path | None:
+    """Where compiled programs are kept between processes: `$CLOTHJAX_CACHE` if set (None if
+    it says off, 0, no, false or none), else `$XDG_CACHE_HOME/clothjax/jax` (by default
+    `~/.cache/clothjax/jax`)."""
+    value = os.environ.get(CACHE_VARIABLE)
+    if value is not None:
+        return None if value.strip().lower() in _OFF else Path(value).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "clothjax" / "jax"
+
+
+def persistent_cache(path: str | os.PathLike | None = None) -> Path | None:
+    """Turn on jax's persistent compilation cache in `path` (default `cache_directory()`)
+    and return it; None, and nothing changed, if the cache is turned off
+    (`CLOTHJAX_CACHE=off`) or jax's own cache directory is already set (by the user's
+    `JAX_COMPILATION_CACHE_DIR` or configuration, which wins). Programs compiled in under
+    `CACHE_MIN_COMPILE_SECONDS` are not stored."""
+    if jax.config.jax_compilation_cache_dir:
+        return None
+    path = cache_directory() if path is None else Path(path)
+    if path is None:
+        return None
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # an unwritable cache only costs the compilations it would have saved
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
+    return path

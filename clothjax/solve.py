@@ -333,7 +333,6 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
 
 
-@lru_jit
 def settle(
     scene: Scene,
     fabric: Fabric,
@@ -358,7 +357,8 @@ def settle(
         max_steps: Newton steps at most. 0 takes x0 as the equilibrium and only checks its
             residual: the implicit gradient of a drape settled earlier (e.g. by another
             call), from a program much smaller (quicker to compile) than the solver's.
-        throw: raise if the solve did not converge or produced NaN (like diffrax's `throw`).
+        throw: raise `SettleError` if the solve did not converge or produced NaN (like
+            diffrax's `throw`).
         progress: optional callback(step, residual_N, energy_J, damping) per Newton step.
         max_move: if given, no particle moves more than this (m) in one Newton step: for
             scenes where large forces would carry the cloth through a thin solid in one
@@ -370,6 +370,36 @@ def settle(
     """
     if max_move is not None and not (isinstance(max_move, (int, float)) and 0 < max_move < float("inf")):
         raise ValueError(f"max_move must be a positive length in metres or None, got {max_move!r}")
+    eq = _settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, progress=progress, max_move=max_move)
+    if not throw:
+        return eq
+    if isinstance(eq.positions, jax.core.Tracer):
+        # inside the caller's jit, grad or vmap: the check has to be part of the program
+        q = eqx.error_if(eq.positions, ~jnp.all(jnp.isfinite(eq.positions)), _DIVERGED)
+        q = eqx.error_if(q, ~eq.converged, _NOT_SETTLED)
+        return eqx.tree_at(lambda e: e.positions, eq, q)
+    # checked here, not in the compiled solver: a check inside would be a Python callback,
+    # which keeps jax from caching the program across processes
+    if not bool(jnp.all(jnp.isfinite(eq.positions))):
+        raise SettleError(_DIVERGED)
+    if not bool(jnp.all(eq.converged)):
+        raise SettleError(_NOT_SETTLED)
+    return eq
+
+
+class SettleError(RuntimeError):
+    """`settle` diverged or did not reach equilibrium (the message says which, and what to try)."""
+
+
+_DIVERGED = ("settle diverged (NaN positions): check that the fabric parameters are finite and in realistic SI "
+             "ranges (density kg/m², stretch/shear N/m, bend N·m)")
+_NOT_SETTLED = ("settle did not reach equilibrium within max_steps Newton steps: raise max_steps, loosen rtol, or "
+                "check that the scene holds the cloth (an unheld cloth can slide away)")
+
+
+@lru_jit
+def _settle(scene: Scene, fabric: Fabric, x0, *, rtol, max_steps, progress, max_move) -> Equilibrium:
+    """`settle` without its convergence check (the compiled solver)."""
     x_start = scene.positions if x0 is None else jnp.asarray(x0, dtype=scene.positions.dtype)
     q0 = x_start[scene.free]
     params = (scene, fabric)
@@ -377,15 +407,4 @@ def settle(
         lax.stop_gradient(params), lax.stop_gradient(q0), rtol, max_steps, progress, max_move
     )
     q = _implicit(params, q_star)
-    if throw:
-        q = eqx.error_if(
-            q, ~jnp.all(jnp.isfinite(q_star)),
-            "settle diverged (NaN positions): check that the fabric parameters are finite and in "
-            "realistic SI ranges (density kg/m², stretch/shear N/m, bend N·m)",
-        )
-        q = eqx.error_if(
-            q, ~converged,
-            "settle did not reach equilibrium within max_steps Newton steps: raise max_steps, "
-            "loosen rtol, or check that the scene holds the cloth (an unheld cloth can slide away)",
-        )
     return Equilibrium(scene.expand(q), steps, residual, converged)

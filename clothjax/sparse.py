@@ -18,12 +18,16 @@ is done once per sparsity pattern; each Newton step only refactorises numericall
 The factors live on the host. `cholesky` returns a handle to one of a small pool of
 CHOLMOD factors kept per pattern; solves check that the handle's factor has not been
 reused since (a batch with more live factors than the pool raises instead of solving
-with the wrong matrix). Like the banded solver, it is never differentiated and works under
-`jit` and `vmap` (one callback per batch member).
+with the wrong matrix). Like the banded solver, it is never differentiated, works under
+`jit` and `vmap` (one call per batch member), and is called as an XLA FFI target
+(`clothjax.hostcall`), so the programs that call it can be cached across processes: the
+program names its pattern by a digest of the pattern's structure, which every process
+that builds the scene registers again.
 """
 
 from __future__ import annotations
 
+import hashlib
 import threading
 import weakref
 
@@ -32,6 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
+
+from .hostcall import HostFunction
 
 POOL_SIZE = 64
 """Factors kept per sparsity pattern (live at once: one per drape of a vmapped batch)."""
@@ -42,8 +48,8 @@ class _Pattern:
     matrix whose values are overwritten per factorisation, and the pool of factors.
     Interned by content (`_intern`), so scenes of one mesh share compiled solvers."""
 
-    def __init__(self, n: int, indptr: np.ndarray, indices: np.ndarray):
-        self.n, self.indptr, self.indices = n, indptr, indices
+    def __init__(self, n: int, indptr: np.ndarray, indices: np.ndarray, key: int):
+        self.n, self.indptr, self.indices, self.key = n, indptr, indices, key
         # column-major keys col·n + row of the stored entries (sorted): for slot look-ups
         self.keys = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr)) * n + indices
         self.lock = threading.Lock()
@@ -111,13 +117,45 @@ class _Pattern:
 _PATTERNS: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 
 
+def _digest(n: int, indptr: np.ndarray, indices: np.ndarray) -> int:
+    """A 63-bit digest of a pattern's structure: the same in every process."""
+    h = hashlib.blake2b(digest_size=8)
+    for part in (np.int64(n).tobytes(), indptr.astype(np.int64).tobytes(), indices.astype(np.int64).tobytes()):
+        h.update(part)
+    return int.from_bytes(h.digest(), "little") >> 1
+
+
 def _intern(n: int, indptr: np.ndarray, indices: np.ndarray) -> _Pattern:
-    key = (n, indptr.tobytes(), indices.tobytes())
+    key = _digest(n, indptr, indices)
     pattern = _PATTERNS.get(key)
     if pattern is None:
-        pattern = _Pattern(n, indptr, indices)
+        pattern = _Pattern(n, indptr, indices, key)
         _PATTERNS[key] = pattern
     return pattern
+
+
+def _pattern(key: np.ndarray) -> _Pattern:
+    pattern = _PATTERNS.get(int(key))
+    if pattern is None:
+        raise RuntimeError("a compiled sparse solve names a sparsity pattern this process has not built "
+                           "(build the scene with Scene.build before running its program)")
+    return pattern
+
+
+def _host_factorise(args, results):
+    (key, values), (handle, ok) = args, results
+    slot, generation, good = _pattern(key).factorise(values[:-1])
+    handle[...] = (slot, generation)
+    ok[...] = good
+
+
+def _host_solve(args, results):
+    (key, handle, b), (x,) = args, results
+    x[...] = _pattern(key).solve(int(handle[0]), int(handle[1]), b)
+
+
+_factorise = HostFunction("clothjax_cholmod_factorise", _host_factorise)
+_solve = HostFunction("clothjax_cholmod_solve", _host_solve)
 
 
 class SparseLayout(eqx.Module):
@@ -202,25 +240,14 @@ class SparseCholesky(eqx.Module):
 
     def solve(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
         """A⁻¹ b."""
-        pattern = self.layout.pattern
-
-        def host(handle, rhs):
-            return pattern.solve(int(handle[0]), int(handle[1]), np.asarray(rhs))
-
-        return jax.pure_callback(host, jax.ShapeDtypeStruct(b.shape, jnp.float64), self.handle,
-                                 b.astype(jnp.float64), vmap_method="sequential")
+        key = jnp.asarray(self.layout.pattern.key, jnp.int64)
+        return _solve(jax.ShapeDtypeStruct(b.shape, jnp.float64), key, self.handle, b.astype(jnp.float64))
 
 
 def sparse_cholesky(layout: SparseLayout, flat: Float[Array, " size"]) -> SparseCholesky:
     """Factorise the symmetric sparse matrix stored in `flat` (numerically: the pattern's
     symbolic analysis is reused)."""
-    pattern = layout.pattern
-
-    def host(values):
-        slot, generation, ok = pattern.factorise(np.asarray(values)[:-1])
-        return np.array([slot, generation], np.int64), np.asarray(ok)
-
-    handle, ok = jax.pure_callback(
-        host, (jax.ShapeDtypeStruct((2,), jnp.int64), jax.ShapeDtypeStruct((), jnp.bool_)),
-        flat.astype(jnp.float64), vmap_method="sequential")
+    key = jnp.asarray(layout.pattern.key, jnp.int64)
+    handle, ok = _factorise((jax.ShapeDtypeStruct((2,), jnp.int64), jax.ShapeDtypeStruct((), jnp.bool_)),
+                            key, flat.astype(jnp.float64))
     return SparseCholesky(layout, handle, ok)

@@ -1,4 +1,11 @@
 import contextlib
+import os
+from pathlib import Path
+
+# The tests keep their compiled programs in the project's own cache directory, not the
+# user's (set before clothjax is imported, which turns the cache on): test workers and the
+# command-line tests' subprocesses share what one of them compiled.
+os.environ.setdefault("CLOTHJAX_CACHE", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "clothjax-jax"))
 
 import jax.numpy as jnp
 import numpy as np

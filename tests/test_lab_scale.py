@@ -12,6 +12,7 @@ import clothjax as cj
 import fitting
 from clothjax import lab
 from clothjax.compiled import LRUJit, lru_jit
+from clothjax.solve import _settle
 from fitting.calibrate import _evaluate_term
 
 
@@ -44,9 +45,9 @@ def test_strips_of_any_length_share_one_mesh_topology(cotton):
     np.testing.assert_array_equal(a.free, b.free)  # ordered by cell indices, not by coordinates
     assert not np.allclose(a.positions, b.positions)
     lab.cantilever(cotton, length=0.03)
-    kept = cj.settle.n_programs
+    kept = _settle.n_programs
     lab.cantilever(cotton, length=0.11, width=0.04, direction="weft")
-    assert cj.settle.n_programs == kept  # the same compiled solver
+    assert _settle.n_programs == kept  # the same compiled solver
 
 
 def test_a_cantilever_from_a_given_setup_is_the_same_drape(cotton):

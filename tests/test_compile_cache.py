@@ -1,0 +1,115 @@
+"""Compiled programs kept between processes: host functions as FFI targets, and jax's
+persistent compilation cache holding the solvers' programs."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import clothjax as cj
+from clothjax import lab
+from clothjax.compiled import cache_directory
+from clothjax.hostcall import HostFunction
+
+
+def _double(args, results):
+    (x,), (y, total) = args, results
+    y[...] = 2 * x
+    total[...] = x.sum()
+
+
+def _fail(args, results):
+    raise ValueError("the host function failed on purpose")
+
+
+double = HostFunction("clothjax_test_double", _double)
+fail = HostFunction("clothjax_test_fail", _fail)
+
+
+def test_a_host_function_runs_in_jit_and_vmap_on_xla_buffers():
+    shapes = lambda x: (jax.ShapeDtypeStruct(x.shape, x.dtype), jax.ShapeDtypeStruct((), x.dtype))
+    f = jax.jit(lambda x: double(shapes(x), x))
+    x = jnp.arange(6.0).reshape(2, 3)
+    y, total = f(x)
+    np.testing.assert_array_equal(y, 2 * np.arange(6.0).reshape(2, 3))
+    assert float(total) == 15.0
+    ys, totals = jax.vmap(lambda x: double(shapes(x), x))(jnp.stack([x, x + 1]))  # one call per member
+    np.testing.assert_array_equal(ys[1], 2 * (np.arange(6.0).reshape(2, 3) + 1))
+    np.testing.assert_array_equal(totals, [15.0, 21.0])
+
+
+def test_an_exception_in_a_host_function_is_raised_naming_it():
+    f = jax.jit(lambda x: fail(jax.ShapeDtypeStruct(x.shape, x.dtype), x))
+    with pytest.raises(Exception, match="clothjax_test_fail: ValueError: the host function failed on purpose"):
+        jax.block_until_ready(f(jnp.ones(3)))
+
+
+def test_settle_raises_a_settle_error_outside_and_inside_jit(cotton):
+    fabric = cotton.replace(bend=cotton.bend / 30)
+    with pytest.raises(cj.SettleError, match="did not reach equilibrium"):
+        lab.cantilever(fabric, length=0.05, max_steps=1)
+    with pytest.raises(Exception, match="did not reach equilibrium"):  # the check inside the caller's program
+        jax.block_until_ready(jax.jit(lambda f: lab.cantilever(f, length=0.05, max_steps=1).positions)(fabric))
+
+
+def test_cache_directory_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("CLOTHJAX_CACHE", str(tmp_path / "here"))
+    assert cache_directory() == tmp_path / "here"
+    for off in ("off", "0", "none", ""):
+        monkeypatch.setenv("CLOTHJAX_CACHE", off)
+        assert cache_directory() is None
+    monkeypatch.delenv("CLOTHJAX_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert cache_directory() == tmp_path / "clothjax" / "jax"
+
+
+SOLVES = textwrap.dedent("""
+    import logging, sys
+    import numpy as np
+    hits = []
+    class Hits(logging.Handler):
+        def emit(self, record):
+            if "cache hit" in record.getMessage():
+                hits.append(record.getMessage().split("'")[1])
+    log = logging.getLogger("jax._src.compiler")
+    log.setLevel(logging.DEBUG)
+    log.addHandler(Hits())
+    import jax
+    import clothjax as cj
+    from clothjax import lab
+    fabric = cj.named_fabrics()["cotton"].replace(bend=2e-5)
+    banded = lab.cantilever(fabric, length=0.05, elements=(8, 3))
+    cloth, _ = lab.cantilever_scene(0.05, 0.025, "warp", None, "delaunay", 0)
+    scene = cj.Scene.build(cloth, held=cloth.uv[:, 0] <= 1e-9, solver="sparse")
+    sparse = cj.settle(scene, fabric, lab.cantilever_start(cloth, fabric, 0.05, 0.0))
+    np.save(sys.argv[1], np.concatenate([np.asarray(banded.positions).ravel(), np.asarray(sparse.positions).ravel()]))
+    print(jax.config.jax_compilation_cache_dir)
+    print(hits.count("jit_run"))
+""")
+
+
+def _run(code, env, *args):
+    out = subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout.split()
+
+
+def test_a_second_process_loads_the_solvers_programs_from_the_cache(tmp_path):
+    env = {**os.environ, "CLOTHJAX_CACHE": str(tmp_path / "cache")}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    first = _run(SOLVES, env, str(tmp_path / "first.npy"))
+    assert first == [str(tmp_path / "cache"), "0"]
+    programs = [p.name for p in (tmp_path / "cache").iterdir() if p.name.startswith("jit_run-")]
+    assert len(programs) >= 2  # the banded and the sparse settle, whose solves are host functions
+    second = _run(SOLVES, env, str(tmp_path / "second.npy"))
+    assert int(second[1]) >= 2  # both loaded, not compiled again
+    np.testing.assert_array_equal(np.load(tmp_path / "second.npy"), np.load(tmp_path / "first.npy"))
+    # and the cache can be turned off
+    off = _run("import jax, clothjax; print(jax.config.jax_compilation_cache_dir)",
+               {**env, "CLOTHJAX_CACHE": "off"})
+    assert off == ["None"]
