@@ -42,6 +42,7 @@ from jaxtyping import Array, Float
 
 from clothjax import Drape, Fabric
 from clothjax.compiled import lru_jit
+from clothjax.hostcall import HostFunction
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
 from .parameters import LIMIT, Parameters, check_free
@@ -253,23 +254,28 @@ calls back into the one its token names, so it compiles once for every fit."""
 _tokens = itertools.count()
 
 
-def _evaluate_by_token(token, y):
-    return _EVALUATORS[int(token)](y)
+def _evaluate_by_token(args, results):
+    (token, y), (value, grad) = args, results
+    value[...], grad[...] = _EVALUATORS[int(token)](y)
+
+
+_loss = HostFunction("clothjax_fit_loss", _evaluate_by_token)
 
 
 @jax.jit
 def _minimize_bfgs(y0, token, maxiter, gtol):
     """BFGS on the loss that `_EVALUATORS[token]` computes (value and gradient) on the host.
     Every argument is data: one compiled optimiser per number of free parameters serves
-    every fit, whatever its tolerance (which depends on the number of residuals)."""
+    every fit, whatever its tolerance (which depends on the number of residuals), and it
+    is kept between processes (the loss is an FFI target, `clothjax.hostcall`)."""
     shapes = (jax.ShapeDtypeStruct((), y0.dtype), jax.ShapeDtypeStruct(y0.shape, y0.dtype))
 
     @jax.custom_vjp
     def objective(y):
-        return jax.pure_callback(_evaluate_by_token, shapes, token, y)[0]
+        return _loss(shapes, token, y)[0]
 
     def objective_fwd(y):
-        return jax.pure_callback(_evaluate_by_token, shapes, token, y)
+        return _loss(shapes, token, y)
 
     def objective_bwd(grad, cotangent):
         return (cotangent * grad,)

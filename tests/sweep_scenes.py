@@ -20,3 +20,14 @@ def crash_once(fabric, marker: str, crash_length: float, **options):
 def failing(fabric, **options):
     """A scene that always fails, as a diverged drape would."""
     raise RuntimeError("settle diverged (NaN positions): check that the fabric parameters are finite")
+
+
+def gated(fabric, gate: str, open_length: float, **options):
+    """A cantilever that, for strips longer than `open_length`, first waits until the file
+    `gate` exists: a sweep killed while they wait has finished exactly the others, however
+    fast the tasks run once compiled."""
+    import time
+
+    while options["length"] > open_length and not Path(gate).exists():
+        time.sleep(0.05)
+    return lab.cantilever(fabric, **options)

@@ -213,24 +213,30 @@ def _wait_for_done(out: Path, at_least: int, proc, timeout: float = 300) -> None
 @pytest.fixture(scope="module")
 def killed_and_resumed(tmp_path_factory):
     """`clothjax sweep` on two worker processes, SIGKILLed (with its workers) after two
-    tasks, then rerun to completion; and the worker-crash scene beside it."""
+    tasks, then rerun to completion; and the worker-crash scene beside it. The four longer
+    strips wait for a gate file that appears only after the kill (`sweep_scenes.gated`), so
+    the kill finds exactly two tasks done."""
     folder = tmp_path_factory.mktemp("killed")
-    spec_path = write_spec(folder / "strips.toml", STRIPS)
+    gate = folder / "gate"
+    spec_path = write_spec(folder / "strips.toml", {
+        **STRIPS, "scene": "sweep_scenes:gated", "fixed": {**STRIPS["fixed"], "gate": str(gate), "open_length": 0.045}})
     out = folder / "strips.h5"
     command = [sys.executable, "-m", "clothjax.cli", "sweep", str(spec_path), "--out", str(out), "--workers", "2"]
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
     _wait_for_done(out, 2, proc)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     kept = int((store.status(out) == store.DONE).sum())
-    done = subprocess.run(command, capture_output=True, text=True)
+    gate.touch()
+    done = subprocess.run(command, capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
     return out, kept, done
 
 
 def test_sigkilled_sweep_resumes_without_losing_or_repeating_tasks(killed_and_resumed):
     out, kept, done = killed_and_resumed
-    assert 2 <= kept < 6
+    assert kept == 2
     assert "resuming" in done.stderr and f"ran {6 - kept} in" in done.stdout
     r = sweep.read_results(out)
     assert (r["status"] == store.DONE).all()
