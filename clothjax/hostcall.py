@@ -141,7 +141,11 @@ class HostFunction:
             self.function(args, results)
             return None
         except BaseException as e:  # an exception must not unwind into XLA's C++ frames
-            return _error(frame.api, f"{self.name}: {type(e).__name__}: {e}\n{traceback.format_exc()}")
+            try:
+                return _error(frame.api, f"{self.name}: {type(e).__name__}: {e}\n{traceback.format_exc()}")
+            except BaseException:  # no error to hand back: say so, rather than crash the process
+                traceback.print_exc()
+                return None
 
     def __call__(self, results, *args, vmap_method: str = "sequential"):
         """Call the function inside a traced program: `results` are the result shapes
