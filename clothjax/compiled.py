@@ -101,9 +101,10 @@ def lru_jit(fn: Callable | None = None, *, maxsize: int = MAX_PROGRAMS):
 CACHE_VARIABLE = "CLOTHJAX_CACHE"
 """Environment variable naming the directory of the persistent compilation cache, or `off`."""
 
-CACHE_MIN_COMPILE_SECONDS = 0.5
-"""Programs that compile faster than this are not written to the persistent cache (loading
-them would gain nothing: the small eager operations)."""
+CACHE_MIN_COMPILE_SECONDS = 0.0
+"""Programs that compile faster than this are not written to the persistent cache. None:
+the ~450 small eager operations of a demo compile in 21 ms each on average and load in
+far less (with 0.5 s here, the demo's second run took 188 s; with 0, 150 s; 13 MB on disk)."""
 
 _OFF = ("", "0", "off", "no", "false", "none")
 
