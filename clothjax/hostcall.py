@@ -147,11 +147,12 @@ class HostFunction:
                 traceback.print_exc()
                 return None
 
-    def __call__(self, results, *args, vmap_method: str = "sequential"):
+    def __call__(self, results, *args, vmap_method: str = "sequential", has_side_effect: bool = False):
         """Call the function inside a traced program: `results` are the result shapes
-        (`jax.ShapeDtypeStruct`, or a tuple of them), `args` the operands. Under `vmap`, one
-        call per batch member (`vmap_method`)."""
-        return jax.ffi.ffi_call(self.name, results, vmap_method=vmap_method)(*args)
+        (`jax.ShapeDtypeStruct`, or a tuple of them, or () for none), `args` the operands.
+        Under `vmap`, one call per batch member (`vmap_method`). A call whose results are
+        not used (a report) needs `has_side_effect`, or XLA drops it."""
+        return jax.ffi.ffi_call(self.name, results, vmap_method=vmap_method, has_side_effect=has_side_effect)(*args)
 
 
 __all__ = ["HostFunction"]

@@ -30,16 +30,19 @@ dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentia
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from .compiled import lru_jit
+from .hostcall import HostFunction
 from .fabric import Fabric
 from .scene import Scene
 
@@ -144,7 +147,7 @@ def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_g
 
 
 def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float, max_steps: int,
-              progress: Callable | None, cg_steps: int | None = None, reuse: int = 2,
+              progress: Int[Array, ""] | None, cg_steps: int | None = None, reuse: int = 2,
               max_move: float | None = None):
     """Minimise the potential energy over the free particles.
 
@@ -227,7 +230,7 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             g = jnp.where(accept, g_new, g)
             residual = jnp.max(jnp.abs(g))
             if progress is not None:
-                jax.debug.callback(progress, step + 1, residual, e, mu)
+                _progress((), progress, step + 1, residual, e, mu, has_side_effect=True)
             # Damping (the trust region): relax it fast after full, well-predicted steps
             # (the preconditioner need not change: only the CG operator sees μ), keep it
             # after short steps, raise it after failures.
@@ -271,17 +274,17 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
 
 
 def _minimise_each(params: tuple[Scene, Fabric], q0: Float[Array, "n 3"], rtol: float, max_steps: int,
-                   progress: Callable | None, max_move: float | None = None):
+                   progress: Int[Array, ""] | None, max_move: float | None = None):
     """`_minimise`, solved one problem at a time under `jax.vmap` (in one compiled loop).
 
     Vectorised, the Newton loop would run every drape until the slowest has converged, take
     both sides of every `lax.cond` and line-search branch, and still factorise each drape's
     matrix on its own: a batch of 8 Cusick drapes took 2.2× as long per fabric as a loop."""
-    dynamic, static = eqx.partition((params, q0), eqx.is_array)
+    dynamic, static = eqx.partition((params, q0, progress), eqx.is_array)
 
     @jax.custom_batching.sequential_vmap
     def run(dynamic):
-        (scene, fabric), q = eqx.combine(dynamic, static)
+        (scene, fabric), q, progress = eqx.combine(dynamic, static)
         return _minimise(scene, fabric, q, rtol, max_steps, progress, max_move=max_move)
 
     return run(dynamic)
@@ -370,10 +373,23 @@ def settle(
     """
     if max_move is not None and not (isinstance(max_move, (int, float)) and 0 < max_move < float("inf")):
         raise ValueError(f"max_move must be a positive length in metres or None, got {max_move!r}")
-    eq = _settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, progress=progress, max_move=max_move)
+    token = None
+    if progress is not None:
+        token = next(_progress_tokens)
+        _PROGRESS[token] = progress
+    traced = False
+    try:
+        eq = _settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, max_move=max_move,
+                     progress=None if token is None else np.asarray(token, np.int64))
+        traced = isinstance(eq.positions, jax.core.Tracer)
+        if token is not None and not traced:
+            jax.block_until_ready(eq.positions)  # the reports are made by then
+    finally:
+        if not traced:  # under the caller's trace, the program reports when it runs, later
+            _PROGRESS.pop(token, None)
     if not throw:
         return eq
-    if isinstance(eq.positions, jax.core.Tracer):
+    if traced:
         # inside the caller's jit, grad or vmap: the check has to be part of the program
         q = eqx.error_if(eq.positions, ~jnp.all(jnp.isfinite(eq.positions)), _DIVERGED)
         q = eqx.error_if(q, ~eq.converged, _NOT_SETTLED)
@@ -385,6 +401,21 @@ def settle(
     if not bool(jnp.all(eq.converged)):
         raise SettleError(_NOT_SETTLED)
     return eq
+
+
+_PROGRESS: dict[int, Callable] = {}
+"""The progress callbacks of the solves running now, by token: the compiled solver reports
+to the one its token names, so one program serves every callback (a callback baked into
+the program would be a new compile per callback, and keep it out of the persistent cache)."""
+_progress_tokens = itertools.count()
+
+
+def _report(args, results):
+    token, step, residual, energy, damping = args
+    _PROGRESS[int(token)](int(step), float(residual), float(energy), float(damping))
+
+
+_progress = HostFunction("clothjax_settle_progress", _report)
 
 
 class SettleError(RuntimeError):

@@ -113,3 +113,21 @@ def test_a_second_process_loads_the_solvers_programs_from_the_cache(tmp_path):
     off = _run("import jax, clothjax; print(jax.config.jax_compilation_cache_dir)",
                {**env, "CLOTHJAX_CACHE": "off"})
     assert off == ["None"]
+
+
+def test_progress_reports_come_from_one_program_for_every_callback(cotton):
+    from clothjax.solve import _settle
+
+    first, second = [], []
+    a = lab.cantilever(cotton, length=0.05, elements=(8, 3), progress=lambda *r: first.append(r))
+    kept = _settle.n_programs
+    b = lab.cantilever(cotton, length=0.05, elements=(8, 3), progress=lambda *r: second.append(r))
+    assert _settle.n_programs == kept  # the callback is data, not part of the program
+    assert len(first) == len(second) == int(a.steps) >= 1
+    step, residual, energy, damping = first[-1]
+    assert step == int(a.steps) and residual == pytest.approx(float(a.residual)) and damping > 0
+    np.testing.assert_array_equal(a.positions, b.positions)
+    traced = []  # and under the caller's jit, when the program runs
+    jax.block_until_ready(jax.jit(lambda f: lab.cantilever(f, length=0.05, elements=(8, 3),
+                                                           progress=lambda *r: traced.append(r)).positions)(cotton))
+    assert len(traced) == len(first)
