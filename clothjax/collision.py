@@ -21,8 +21,8 @@ the search radius), across seams too; it is near the particle in the rest state,
 it folds there is the bending's business.
 
 Only pairs closer than the search radius h + `margin` can feel the barrier, so the pairs are
-found by a k-d tree on the host (`candidates`, a `jax.pure_callback`: works under `jit` and
-`vmap`) and kept in the `SelfCollision` as data. `settle` refreshes them before every Newton
+found by a k-d tree on the host (`candidates`, an FFI host function, `clothjax.hostcall`:
+works under `jit` and `vmap`, and lets the programs be cached across processes) and kept in the `SelfCollision` as data. `settle` refreshes them before every Newton
 step and limits every particle's move in a step to half the margin, so no pair outside the
 list can come within h during the step; `simulate` refreshes them at every evaluation of the
 forces (its time step must resolve the barrier: a fast particle is not stopped by a line
@@ -32,7 +32,9 @@ particles, and an edge can still slip through another layer between its particle
 
 from __future__ import annotations
 
+import hashlib
 import math
+import weakref
 
 import equinox as eqx
 import jax
@@ -41,6 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from .hostcall import HostFunction
 from .mesh import unique_edges
 
 
@@ -122,8 +125,8 @@ class _Neighbourhood:
     count (sorted keys particle · F + face): the triangles touching the particles within
     `rings` edges of it across the cloth, seams included (seam partners are one point)."""
 
-    def __init__(self, faces: np.ndarray, n_particles: int, joined: np.ndarray, rings: int = 1):
-        self.faces = faces
+    def __init__(self, faces: np.ndarray, n_particles: int, joined: np.ndarray, rings: int, key: int):
+        self.faces, self.key = faces, key
         n, f = n_particles, len(faces)
         incidence = sp.csr_matrix((np.ones(3 * f), (faces.reshape(-1), np.repeat(np.arange(f), 3))), shape=(n, f))
         one = lambda e: sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
@@ -138,6 +141,36 @@ class _Neighbourhood:
             near = (near @ step).astype(bool).astype(np.float64)
         near = (near @ incidence).tocoo()
         self.excluded = np.unique(near.row.astype(np.int64) * f + near.col)
+
+
+# weak: a neighbourhood lives as long as a scene holds it
+_NEIGHBOURHOODS: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+
+
+def _neighbourhood(faces: np.ndarray, n_particles: int, joined: np.ndarray, rings: int) -> _Neighbourhood:
+    """The `_Neighbourhood` of these arguments, interned by a digest of them: cloths of one
+    mesh share it (and their compiled programs), and a compiled program names it by the
+    digest, the same in every process that builds the scene."""
+    h = hashlib.blake2b(digest_size=8)
+    for part in (np.asarray(faces, np.int64), np.int64(n_particles), np.asarray(joined, np.int64), np.int64(rings)):
+        h.update(part.tobytes())
+    key = int.from_bytes(h.digest(), "little") >> 1
+    found = _NEIGHBOURHOODS.get(key)
+    if found is None:
+        found = _NEIGHBOURHOODS[key] = _Neighbourhood(faces, n_particles, joined, rings, key)
+    return found
+
+
+def _host_candidates(args, results):
+    (key, radius, x), (pairs,) = args, results
+    neighbourhood = _NEIGHBOURHOODS.get(int(key))
+    if neighbourhood is None:
+        raise RuntimeError("a compiled self-collision search names a cloth this process has not built "
+                           "(build the scene before running its program)")
+    pairs[...] = _search(neighbourhood, x, float(radius), pairs.shape[0])
+
+
+_candidates = HostFunction("clothjax_self_collision_candidates", _host_candidates)
 
 
 class SelfCollision(eqx.Module):
@@ -200,7 +233,7 @@ class SelfCollision(eqx.Module):
             uv = np.asarray(uv, np.float64)
             edge = np.linalg.norm(uv[faces] - uv[np.roll(faces, 1, axis=1)], axis=-1)
             rings = max(1, math.ceil((thickness + margin) / np.median(edge)))
-        neighbourhood = _Neighbourhood(faces, len(positions), joined, rings)
+        neighbourhood = _neighbourhood(faces, len(positions), joined, rings)
         pairs = _search(neighbourhood, positions, thickness + margin, capacity)
         return cls(jnp.asarray(faces, jnp.int32), jnp.asarray(stiffness, dtype=float), jnp.asarray(pairs),
                    float(thickness), margin, neighbourhood)
@@ -212,13 +245,9 @@ class SelfCollision(eqx.Module):
 
     def candidates(self, x: Float[Array, "N 3"]) -> Int[Array, "C 3"]:
         """The (particle, face, side) triples closer than thickness + margin at x (host search)."""
-        neighbourhood, radius, capacity = self.neighbourhood, self.thickness + self.margin, self.pairs.shape[0]
-
-        def host(x):
-            return _search(neighbourhood, np.asarray(x, np.float64), radius, capacity)
-
-        return jax.pure_callback(host, jax.ShapeDtypeStruct(self.pairs.shape, jnp.int32),
-                                 jax.lax.stop_gradient(x), vmap_method="sequential")
+        return _candidates(jax.ShapeDtypeStruct(self.pairs.shape, jnp.int32), jnp.asarray(self.neighbourhood.key),
+                           jnp.asarray(self.thickness + self.margin, jnp.float64),
+                           jax.lax.stop_gradient(x).astype(jnp.float64))
 
     def with_candidates(self, x: Float[Array, "N 3"]) -> "SelfCollision":
         """This self-collision with its candidates found at x."""

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import clothjax as cj
-from clothjax.collision import _Neighbourhood, _search
+from clothjax.collision import _neighbourhood, _search
 
 THICKNESS = 2e-3
 
@@ -43,7 +43,8 @@ def test_candidates_are_every_pair_within_the_radius_outside_the_neighbourhood()
     cloth, x = _crumpled()
     faces = np.asarray(cloth.faces)
     seams = np.array([[0, len(x) - 1]])  # a seam joining two corners
-    hood = _Neighbourhood(faces, len(x), seams)
+    hood = _neighbourhood(faces, len(x), seams, 1)
+    assert _neighbourhood(faces, len(x), seams, 1) is hood  # one per mesh: scenes share programs
     radius = 0.012
     got = _search(hood, x, radius, capacity=100_000)
     got = {tuple(r[:2]) for r in got[got[:, 0] >= 0]}
@@ -79,6 +80,10 @@ def test_the_cloth_near_a_particle_is_never_its_candidate_but_a_folded_layer_is(
     assert len(pairs) > 100 and np.all(lower == upper_face)  # only across the fold
     side = pairs[:, 2]  # the side of its triangle each particle is on: one for each half
     assert set(side[lower]) == {side[lower][0]} and set(side[~lower]) == {side[lower][0]}
+    # the search inside a compiled program (the host function) finds the same pairs
+    collision = build(flat, uv=cloth.uv)
+    np.testing.assert_array_equal(jax.jit(lambda x: collision.candidates(x))(jnp.asarray(folded)),
+                                  build(folded, uv=cloth.uv).pairs)
 
 
 def _two_sheets(spacing=0.02, drop=0.01):
