@@ -118,7 +118,8 @@ class HostFunction:
     """A Python function registered as the XLA FFI target `name` (see the module's doc).
 
     `function(args, results)` gets the call's operands and results as NumPy arrays (the
-    results writable, to be filled in place) and returns nothing."""
+    results writable, to be filled in place) and returns nothing. Make one per name and
+    keep it for the process's life (a module-level name): XLA keeps calling its handler."""
 
     def __init__(self, name: str, function: Callable[[Sequence[np.ndarray], Sequence[np.ndarray]], None]):
         self.name, self.function = name, function
