@@ -8,9 +8,8 @@ jax.config.update("jax_enable_x64", True)
 # The banded factorisations run on the host. With CPU async dispatch, a `pure_callback`
 # can wait for one of its own argument buffers while holding XLA's only worker thread, and
 # the solve hangs for good (seen here on one core, in 2 of 3 Cusick runs; jax-ml/jax#25861).
-# The solves now call FFI targets (`clothjax.hostcall`), which do not copy their arguments,
-# and the fits' optimiser still calls back with `pure_callback`; synchronous dispatch costs
-# nothing measurable for our jitted calls, so it stays as the guard.
+# The solves and the fits' optimiser now call FFI targets (`clothjax.hostcall`) instead;
+# synchronous dispatch costs nothing measurable for our jitted calls, so it stays as the guard.
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 __version__ = "0.1.0"

@@ -22,8 +22,8 @@ it folds there is the bending's business.
 
 Only pairs closer than the search radius h + `margin` can feel the barrier, so the pairs are
 found by a k-d tree on the host (`candidates`, an FFI host function, `clothjax.hostcall`:
-works under `jit` and `vmap`, and lets the programs be cached across processes) and kept in the `SelfCollision` as data. `settle` refreshes them before every Newton
-step and limits every particle's move in a step to half the margin, so no pair outside the
+works under `jit` and `vmap`, and lets the programs be cached across processes) and kept in
+the `SelfCollision` as data. `settle` refreshes them before every Newton step and limits every particle's move in a step to half the margin, so no pair outside the
 list can come within h during the step; `simulate` refreshes them at every evaluation of the
 forces (its time step must resolve the barrier: a fast particle is not stopped by a line
 search there). Edge–edge proximity is not modelled: two layers are kept apart by their
@@ -32,9 +32,7 @@ particles, and an edge can still slip through another layer between its particle
 
 from __future__ import annotations
 
-import hashlib
 import math
-import weakref
 
 import equinox as eqx
 import jax
@@ -43,7 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .hostcall import HostFunction
+from .hostcall import HostFunction, Interned, digest
 from .mesh import unique_edges
 
 
@@ -143,31 +141,21 @@ class _Neighbourhood:
         self.excluded = np.unique(near.row.astype(np.int64) * f + near.col)
 
 
-# weak: a neighbourhood lives as long as a scene holds it
-_NEIGHBOURHOODS: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+# a neighbourhood lives as long as a scene holds it
+_NEIGHBOURHOODS: Interned[_Neighbourhood] = Interned("cloth for self-collision")
 
 
 def _neighbourhood(faces: np.ndarray, n_particles: int, joined: np.ndarray, rings: int) -> _Neighbourhood:
-    """The `_Neighbourhood` of these arguments, interned by a digest of them: cloths of one
-    mesh share it (and their compiled programs), and a compiled program names it by the
-    digest, the same in every process that builds the scene."""
-    h = hashlib.blake2b(digest_size=8)
-    for part in (np.asarray(faces, np.int64), np.int64(n_particles), np.asarray(joined, np.int64), np.int64(rings)):
-        h.update(part.tobytes())
-    key = int.from_bytes(h.digest(), "little") >> 1
-    found = _NEIGHBOURHOODS.get(key)
-    if found is None:
-        found = _NEIGHBOURHOODS[key] = _Neighbourhood(faces, n_particles, joined, rings, key)
-    return found
+    """The `_Neighbourhood` of these arguments, interned by their digest: cloths of one mesh
+    share it (and their compiled programs), and a compiled program names it by the digest,
+    the same in every process that builds the scene."""
+    key = digest(faces, n_particles, joined, rings)
+    return _NEIGHBOURHOODS.get(key, lambda: _Neighbourhood(faces, n_particles, joined, rings, key))
 
 
 def _host_candidates(args, results):
     (key, radius, x), (pairs,) = args, results
-    neighbourhood = _NEIGHBOURHOODS.get(int(key))
-    if neighbourhood is None:
-        raise RuntimeError("a compiled self-collision search names a cloth this process has not built "
-                           "(build the scene before running its program)")
-    pairs[...] = _search(neighbourhood, x, float(radius), pairs.shape[0])
+    pairs[...] = _search(_NEIGHBOURHOODS[key], x, float(radius), pairs.shape[0])
 
 
 _candidates = HostFunction("clothjax_self_collision_candidates", _host_candidates)

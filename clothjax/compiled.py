@@ -7,8 +7,8 @@ dozen and abort. `lru_jit` compiles like `eqx.filter_jit` but keeps the programs
 most `maxsize` argument structures (shapes, dtypes, static values), dropping the least
 recently used one's, which frees its memory and mappings.
 
-Between processes, jax's own persistent compilation cache keeps the programs that took
-long to compile (`persistent_cache`, turned on when clothjax is imported): a second
+Between processes, jax's own persistent compilation cache keeps every compiled program
+(`persistent_cache`, turned on when clothjax is imported): a second
 `clothjax demo`, a sweep's worker processes and every later script load the settle,
 gradient and fit programs instead of compiling them again (tracing them still takes its
 time). The solvers' host functions are FFI targets (`clothjax.hostcall`) so that the
@@ -102,8 +102,8 @@ CACHE_VARIABLE = "CLOTHJAX_CACHE"
 """Environment variable naming the directory of the persistent compilation cache, or `off`."""
 
 CACHE_MIN_COMPILE_SECONDS = 0.0
-"""Programs that compile faster than this are not written to the persistent cache. None:
-the ~450 small eager operations of a demo compile in 21 ms each on average and load in
+"""Programs that compile faster than this are not written to the persistent cache. Zero,
+so every program is: the ~450 small eager operations of a demo compile in 21 ms each on average and load in
 far less (with 0.5 s here, the demo's second run took 188 s; with 0, 150 s; 13 MB on disk)."""
 
 _OFF = ("", "0", "off", "no", "false", "none")

@@ -15,13 +15,21 @@ function, so that the name resolves in every process that can run the program.
 The handler speaks the XLA FFI C API (`xla/ffi/api/c_api.h`, API 0.x): it answers the
 registry's metadata query and runs the function at the execute stage; an exception in the
 function becomes an FFI error, which jax raises as a runtime error naming the target.
+
+What a host function works on is named in the program by data, never by a Python object:
+`Interned` host-side objects by a digest of what they were built from (the same in every
+process), `Callbacks` (the caller's own Python functions) by a token.
 """
 
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import itertools
 import traceback
+import weakref
 from collections.abc import Callable, Sequence
+from typing import Generic, TypeVar
 
 import jax
 import numpy as np
@@ -156,4 +164,61 @@ class HostFunction:
         return jax.ffi.ffi_call(self.name, results, vmap_method=vmap_method, has_side_effect=has_side_effect)(*args)
 
 
-__all__ = ["HostFunction"]
+def digest(*parts) -> int:
+    """A 63-bit digest of integer arrays (or scalars), the same in every process: the name by
+    which a compiled program refers to a host-side object built from them."""
+    h = hashlib.blake2b(digest_size=8)
+    for part in parts:
+        h.update(np.asarray(part, np.int64).tobytes())
+    return int.from_bytes(h.digest(), "little") >> 1
+
+
+T = TypeVar("T")
+
+
+class Interned(Generic[T]):
+    """Host-side objects (a sparsity pattern, a cloth's neighbourhoods) by digest: one per
+    digest, kept as long as something else (a scene) holds it, and found again by the host
+    function from the digest a compiled program passes it."""
+
+    def __init__(self, what: str):
+        self.what = what
+        self._objects: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+
+    def get(self, key: int, make: Callable[[], T]) -> T:
+        """The object of `key`, made by `make()` if there is none yet."""
+        found = self._objects.get(key)
+        if found is None:
+            found = self._objects[key] = make()
+        return found
+
+    def __getitem__(self, key) -> T:
+        found = self._objects.get(int(key))
+        if found is None:
+            raise RuntimeError(f"a compiled program names a {self.what} this process has not built "
+                               "(build the scene before running its program)")
+        return found
+
+
+class Callbacks:
+    """Python functions that compiled programs name by a token (an operand), so that one
+    program serves every function (a function baked into a program would be a compile per
+    function, and keep the program out of the persistent cache)."""
+
+    def __init__(self):
+        self._by_token: dict[int, Callable] = {}
+        self._tokens = itertools.count()
+
+    def add(self, function: Callable) -> int:
+        token = next(self._tokens)
+        self._by_token[token] = function
+        return token
+
+    def discard(self, token: int | None) -> None:
+        self._by_token.pop(token, None)
+
+    def __getitem__(self, token) -> Callable:
+        return self._by_token[int(token)]
+
+
+__all__ = ["Callbacks", "HostFunction", "Interned", "digest"]

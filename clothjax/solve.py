@@ -30,7 +30,6 @@ dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentia
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable
 
 import equinox as eqx
@@ -42,7 +41,7 @@ from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from .compiled import lru_jit
-from .hostcall import HostFunction
+from .hostcall import Callbacks, HostFunction
 from .fabric import Fabric
 from .scene import Scene
 
@@ -373,10 +372,7 @@ def settle(
     """
     if max_move is not None and not (isinstance(max_move, (int, float)) and 0 < max_move < float("inf")):
         raise ValueError(f"max_move must be a positive length in metres or None, got {max_move!r}")
-    token = None
-    if progress is not None:
-        token = next(_progress_tokens)
-        _PROGRESS[token] = progress
+    token = None if progress is None else _PROGRESS.add(progress)
     traced = False
     try:
         eq = _settle(scene, fabric, x0, rtol=rtol, max_steps=max_steps, max_move=max_move,
@@ -386,7 +382,7 @@ def settle(
             jax.block_until_ready(eq.positions)  # the reports are made by then
     finally:
         if not traced:  # under the caller's trace, the program reports when it runs, later
-            _PROGRESS.pop(token, None)
+            _PROGRESS.discard(token)
     if not throw:
         return eq
     if traced:
@@ -403,16 +399,14 @@ def settle(
     return eq
 
 
-_PROGRESS: dict[int, Callable] = {}
-"""The progress callbacks of the solves running now, by token: the compiled solver reports
-to the one its token names, so one program serves every callback (a callback baked into
-the program would be a new compile per callback, and keep it out of the persistent cache)."""
-_progress_tokens = itertools.count()
+_PROGRESS = Callbacks()
+"""The progress callbacks of the solves running now: the compiled solver reports to the one
+its token names."""
 
 
 def _report(args, results):
     token, step, residual, energy, damping = args
-    _PROGRESS[int(token)](int(step), float(residual), float(energy), float(damping))
+    _PROGRESS[token](int(step), float(residual), float(energy), float(damping))
 
 
 _progress = HostFunction("clothjax_settle_progress", _report)

@@ -27,9 +27,7 @@ that builds the scene registers again.
 
 from __future__ import annotations
 
-import hashlib
 import threading
-import weakref
 
 import equinox as eqx
 import jax
@@ -37,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .hostcall import HostFunction
+from .hostcall import HostFunction, Interned, digest
 
 POOL_SIZE = 64
 """Factors kept per sparsity pattern (live at once: one per drape of a vmapped batch)."""
@@ -113,45 +111,25 @@ class _Pattern:
             return np.asarray(x).reshape(b.shape)
 
 
-# weak: a pattern (and its factors) lives as long as a scene or a compiled solver holds it
-_PATTERNS: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
-
-
-def _digest(n: int, indptr: np.ndarray, indices: np.ndarray) -> int:
-    """A 63-bit digest of a pattern's structure: the same in every process."""
-    h = hashlib.blake2b(digest_size=8)
-    for part in (np.int64(n).tobytes(), indptr.astype(np.int64).tobytes(), indices.astype(np.int64).tobytes()):
-        h.update(part)
-    return int.from_bytes(h.digest(), "little") >> 1
+# a pattern (and its factors) lives as long as a scene or a compiled solver holds it
+_PATTERNS: Interned[_Pattern] = Interned("sparsity pattern")
 
 
 def _intern(n: int, indptr: np.ndarray, indices: np.ndarray) -> _Pattern:
-    key = _digest(n, indptr, indices)
-    pattern = _PATTERNS.get(key)
-    if pattern is None:
-        pattern = _Pattern(n, indptr, indices, key)
-        _PATTERNS[key] = pattern
-    return pattern
-
-
-def _pattern(key: np.ndarray) -> _Pattern:
-    pattern = _PATTERNS.get(int(key))
-    if pattern is None:
-        raise RuntimeError("a compiled sparse solve names a sparsity pattern this process has not built "
-                           "(build the scene with Scene.build before running its program)")
-    return pattern
+    key = digest(n, indptr, indices)
+    return _PATTERNS.get(key, lambda: _Pattern(n, indptr, indices, key))
 
 
 def _host_factorise(args, results):
     (key, values), (handle, ok) = args, results
-    slot, generation, good = _pattern(key).factorise(values[:-1])
+    slot, generation, good = _PATTERNS[key].factorise(values[:-1])
     handle[...] = (slot, generation)
     ok[...] = good
 
 
 def _host_solve(args, results):
     (key, handle, b), (x,) = args, results
-    x[...] = _pattern(key).solve(int(handle[0]), int(handle[1]), b)
+    x[...] = _PATTERNS[key].solve(int(handle[0]), int(handle[1]), b)
 
 
 _factorise = HostFunction("clothjax_cholmod_factorise", _host_factorise)

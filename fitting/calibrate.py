@@ -25,8 +25,6 @@ about) as not identifiable from the data.
 from __future__ import annotations
 
 import dataclasses
-import itertools
-import logging
 import os
 import time
 import warnings
@@ -42,7 +40,7 @@ from jaxtyping import Array, Float
 
 from clothjax import Drape, Fabric
 from clothjax.compiled import lru_jit
-from clothjax.hostcall import HostFunction
+from clothjax.hostcall import Callbacks, HostFunction
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
 from .parameters import LIMIT, Parameters, check_free
@@ -248,15 +246,14 @@ def variable_scale(problem: Problem, x, stderr=None) -> np.ndarray:
     return s
 
 
-_EVALUATORS: dict[int, Callable] = {}
-"""The loss evaluators of the optimisations running now, by token: the compiled optimiser
-calls back into the one its token names, so it compiles once for every fit."""
-_tokens = itertools.count()
+_EVALUATORS = Callbacks()
+"""The loss evaluators of the optimisations running now: the compiled optimiser calls back
+into the one its token names, so it compiles once for every fit."""
 
 
 def _evaluate_by_token(args, results):
     (token, y), (value, grad) = args, results
-    value[...], grad[...] = _EVALUATORS[int(token)](y)
+    value[...], grad[...] = _EVALUATORS[token](y)
 
 
 _loss = HostFunction("clothjax_fit_loss", _evaluate_by_token)
@@ -317,12 +314,11 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
             current[:] = [_follow(problem, shapes), value]
         return np.asarray(value), grad * problem.bounded_slope(y)
 
-    token = next(_tokens)
-    _EVALUATORS[token] = host
+    token = _EVALUATORS.add(host)
     try:
         res = jax.block_until_ready(_minimize_bfgs(jnp.asarray(y0), token, maxiter, gtol))
     finally:
-        del _EVALUATORS[token]
+        _EVALUATORS.discard(token)
     return res, current[0]
 
 
@@ -338,9 +334,7 @@ class _Recorder:
 
     def __call__(self, y, value):
         if self.should_stop is not None and self.should_stop():
-            # unwinds the optimiser's loop; JAX would log it as a failed callback
-            logging.getLogger("jax._src.callback").disabled = True
-            raise FitInterrupted(self.checkpoint)
+            raise FitInterrupted(self.checkpoint)  # unwinds the optimiser's loop (as an FFI error)
         x = np.asarray(self.problem.bounded(jnp.asarray(y)))
         fabric = self.problem.params.fabric(jnp.asarray(x))
         record = {"eval": len(self.history) + 1, "loss": value, **fabric_attributes(fabric)}
@@ -733,7 +727,6 @@ def fit_joint(
             try:
                 res, problem = _bfgs(problem, problem.unbounded(x_start), maxiter, gtol, recorder, negligible)
             except Exception:
-                logging.getLogger("jax._src.callback").disabled = False
                 if should_stop is not None and should_stop():
                     raise FitInterrupted(checkpoint) from None
                 raise
