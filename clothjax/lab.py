@@ -48,12 +48,20 @@ lengths) within 0.06° of the exact elastica, 0.24 % in B, at any overhang; 8 mi
 topology, and so one compiled solver and fit."""
 
 CANTILEVER_PER_BENDING_LENGTH = 16
-"""Elements per bending length c = (B / ρ g)^⅓ along a strip, where the fabric is known
-(`cantilever_elements(bending_length=...)`; the fits use the fitted fabric's when they
-refine a strip). A strip
-much longer than c bends in a boundary layer of about c at the clamp, which 32 elements
-over the whole strip do not resolve: on a 15 cm cotton strip (7.5 c) they put the B fitted
-to the exact elastica 7 % off, 64 elements 2 %, 128 elements 0.5 %."""
+"""Elements per bending length c = (B / ρ g)^⅓ along an evenly spaced strip, where the
+fabric is known (`cantilever_elements(bending_length=...)`). A strip much longer than c
+bends in a boundary layer of about c at the clamp, which 32 even elements over the whole
+strip do not resolve: on a 15 cm cotton strip (7.5 c) they put the B fitted to the exact
+elastica 7 % off, 64 elements 2 %, 128 elements 0.5 %. A graded strip
+(`cantilever_grading`) resolves the layer with the default 32."""
+
+CANTILEVER_GRADING = 2.2
+"""a / ln(L / c): how strongly `cantilever_grading` crowds a strip's elements towards the
+clamp. Measured with 32 elements against the exact heavy elastica (chord angle, Γ =
+(L/c)³): the best grading a is 1, 1.5, 2.5, 3, 4, 5, 5 at L/c = 1.5, 2.2, 3, 4, 6, 8, 10,
+close to 2.2 ln(L/c); there the error is 0.019, 0.032, 0.027, 0.017, 0.012, 0.010, 0.008°
+against 0.023, 0.056, 0.079, 0.095, 0.134, 0.180, 0.244° evenly spaced (64 even
+elements: 0.015 at 2.2, 0.026 at 4; 128: 0.008 at 4.8)."""
 
 CANTILEVER_ACROSS = 5
 """Elements across the cantilever strip by default (grid mesh). A hanging strip bends along
@@ -142,25 +150,59 @@ def cantilever_elements(length: float, width: float, resolution: float | None = 
     return max(2, round(length / h)), max(1, round(width / h))
 
 
+def cantilever_grading(length: float, bending_length: float) -> float:
+    """The grading a of a cantilever strip of this overhang (m) for a fabric of this
+    bending length along it (m): its elements follow s(ξ) = L (e^{aξ} − 1) / (e^a − 1)
+    for evenly spaced ξ ∈ [0, 1] (`cantilever_scene(grading=a)`), finest at the clamp,
+    where a strip much longer than c bends. a = `CANTILEVER_GRADING` · ln(L / c), and 0
+    (even spacing) for L ≤ c, and no more than `MAX_GRADING` (L = 10 c, the longest strip
+    measured). The element count, and so the mesh topology, does not change."""
+    ratio = _length(length, "length") / _length(bending_length, "bending_length")
+    return min(max(0.0, CANTILEVER_GRADING * math.log(ratio)), MAX_GRADING)
+
+
+MAX_GRADING = round(CANTILEVER_GRADING * math.log(10.0), 2)
+"""The largest grading `cantilever_grading` gives (at L = 10 c, the longest strip measured)."""
+
+
+def _graded(length: float, n: int, grading: float) -> np.ndarray:
+    """(n + 1,) positions along a strip of this length, graded by a (see `cantilever_grading`)."""
+    xi = np.linspace(0.0, 1.0, n + 1)
+    if grading == 0.0:
+        return length * xi
+    return length * np.expm1(grading * xi) / np.expm1(grading)
+
+
 @functools.lru_cache(maxsize=64)
 def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str = "warp",
                      resolution: float | None = None, mesh: str = "grid",
-                     mesh_seed: int = 0, elements: tuple[int, int] | None = None) -> tuple[meshing.Cloth, Scene]:
+                     mesh_seed: int = 0, elements: tuple[int, int] | None = None,
+                     grading: float = 0.0) -> tuple[meshing.Cloth, Scene]:
     """The cloth and scene of the cantilever test (built once per geometry, then cached).
 
     `resolution`, `elements`: the mesh's fineness (`cantilever_elements`; default from the
     strip: `CANTILEVER_ELEMENTS` along its overhang). `mesh`: "grid" (a structured grid)
     or "delaunay" (a constrained Delaunay triangulation of lattice points jittered by
     ±`MESH_JITTER` spacings, seeded by `mesh_seed`, with the outline and the clamp line
-    u = 0 as edges; its points are as far apart as the elements along the strip)."""
+    u = 0 as edges; its points are as far apart as the elements along the strip).
+    `grading` (grid only): a ≥ 0, the elements along the strip crowded towards the clamp
+    (`cantilever_grading`; 0: evenly spaced). Every grading of one element count shares
+    the mesh topology, so the same compiled programs."""
     _mesh_kind(mesh, ("grid", "delaunay"))
     length, width = _length(length, "length"), _length(width, "width")
     if direction not in GRAINS:
         raise ValueError(f"direction must be one of {', '.join(GRAINS)}, got {direction!r}")
+    if not (isinstance(grading, (int, float, np.floating)) and 0.0 <= grading < 50.0):
+        raise ValueError(f"grading must be a number in [0, 50), got {grading!r}")
+    grading = float(grading)
+    if grading and mesh != "grid":
+        raise ValueError("grading applies to the grid strip (mesh='grid') only")
     n_u, n_v = cantilever_elements(length, width, resolution, elements)
     h_u = length / n_u
     if mesh == "grid":
-        u = np.arange(-1, n_u + 1) * h_u  # one clamped cell column: u ∈ [−h_u, 0]
+        s = _graded(length, n_u, grading)
+        h_u = s[1]  # the first element's length: the clamped cell column, u ∈ [−h_u, 0]
+        u = np.concatenate([[-h_u], s])
         v = np.linspace(0.0, width, n_v + 1)
         cloth = meshing.grid(u, v, GRAINS[direction])
     else:
@@ -172,7 +214,10 @@ def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str 
     held = cloth.uv[:, 0] <= 1e-9 * h_u
     # a grid is ordered by its cell indices, so that strips of every length and width with
     # the same element counts get the same banded layout (and share compiled programs)
-    index = cloth.uv / np.array([h_u, width / n_v]) if mesh == "grid" else None
+    index = None
+    if mesh == "grid":
+        i, j = np.meshgrid(np.arange(-1, n_u + 1), np.arange(n_v + 1), indexing="ij")  # `meshing.grid`'s order
+        index = np.stack([i.ravel(), j.ravel()], 1).astype(float)
     # concrete even when first called under jit: the cache must never hold tracers
     with jax.ensure_compile_time_eval():
         # the grid strip keeps the compact stencils, exact to second order on it
@@ -243,7 +288,7 @@ def cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: float, grain_
 
 def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direction: str = "warp",
                resolution: float | None = None, *, elements: tuple[int, int] | None = None, mesh: str = "grid",
-               mesh_seed: int = 0, setup: tuple[meshing.Cloth, Scene] | None = None, start: Array | None = None,
+               mesh_seed: int = 0, grading: float = 0.0, setup: tuple[meshing.Cloth, Scene] | None = None, start: Array | None = None,
                rtol: float = 1e-9, max_steps: int = 400, throw: bool = True, progress=None) -> Drape:
     """A fabric strip clamped at one end and hanging under its own weight.
 
@@ -256,6 +301,8 @@ def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direc
             Default: from the strip (`cantilever_elements`: 32 elements along the overhang).
         mesh: "grid" (structured) or "delaunay" (irregular: jittered points seeded by
             `mesh_seed`); see `cantilever_scene`.
+        grading: the grid's elements crowded towards the clamp (`cantilever_grading(length,
+            c)` for a strip much longer than its bending length c); 0: evenly spaced.
         setup: the strip's (cloth, scene) from `cantilever_scene`, given as data instead of
             the geometry arguments above (which are then not used): a compiled function
             that takes it as an argument serves strips of every length, width and grain
@@ -268,7 +315,8 @@ def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direc
     """
     if setup is None:
         setup = cantilever_scene(length, width, direction, resolution, mesh, int(mesh_seed),
-                                 None if elements is None else tuple(np.atleast_1d(elements).tolist()))
+                                 None if elements is None else tuple(np.atleast_1d(elements).tolist()),
+                                 float(grading))
         geometry = {"length": float(length), "width": float(width), "grain_angle": GRAINS[direction]}
     elif start is None:
         raise ValueError("a cantilever from a given setup needs a start shape")
@@ -301,9 +349,36 @@ def tip_drop(drape: Drape) -> Float[Array, ""]:
 def bending_length(drape: Drape) -> Float[Array, ""]:
     """Bending length c from the chord angle θ by Peirce's formula (ASTM D1388):
     c = L (cos(θ/2) / (8 tan θ))^(1/3), m. At θ = 41.5° this is c ≈ L/2."""
-    theta = jnp.radians(chord_angle(drape))
     length = jnp.max(drape.uv[..., 0], axis=-1)  # the overhang: the mesh runs from the clamp edge u = 0
+    return peirce_bending_length(length, chord_angle(drape))
+
+
+def peirce_bending_length(length, chord_angle_deg):
+    """Peirce's bending length c = L (cos(θ/2) / (8 tan θ))^(1/3) of a strip overhanging
+    by L (m) whose chord falls θ (degrees) below the horizontal, m."""
+    theta = jnp.radians(chord_angle_deg)
     return length * (jnp.cos(theta / 2) / (8 * jnp.tan(theta))) ** (1.0 / 3.0)
+
+
+def bending_length_from_chord(length: float, chord_angle_deg: float) -> float:
+    """The bending length c (m) whose heavy elastica, overhanging by `length` (m), has this
+    chord angle (degrees below the horizontal): Γ = (L/c)³ read off the exact elastica's
+    chord angle (a table of Γ from 0.05 to 8,000, interpolated in ln Γ). NaN outside that
+    range. Unlike Peirce's formula (`peirce_bending_length`, 20 % high at L = 5 c and 2.5×
+    at 10 c) it holds for long strips. Plain numbers, not differentiable."""
+    angles, log_gammas = _chord_table()
+    if not angles[0] <= chord_angle_deg <= angles[-1]:
+        return float("nan")
+    return float(length) * math.exp(-float(np.interp(chord_angle_deg, angles, log_gammas)) / 3.0)
+
+
+@functools.lru_cache(maxsize=1)
+def _chord_table() -> tuple[np.ndarray, np.ndarray]:
+    """Chord angles (degrees, increasing) of the heavy elastica at 64 values of ln Γ."""
+    gammas = np.geomspace(0.05, 8000.0, 64)
+    with jax.ensure_compile_time_eval():
+        nodes = np.asarray(jax.vmap(lambda g: heavy_elastica(g, n=64, continuation=24))(jnp.asarray(gammas)))
+    return np.degrees(np.arctan2(nodes[:, -1, 1], nodes[:, -1, 0])), np.log(gammas)
 
 
 PEIRCE_ANGLE = 41.5

@@ -44,7 +44,7 @@ from clothjax.hostcall import Callbacks, HostFunction
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
 from .parameters import LIMIT, Parameters, check_free
-from .terms import Term, make_terms, refold, reseeded, run_scene
+from .terms import Term, make_terms, mesh_chosen, refold, reseeded, run_scene
 
 UNIDENTIFIABLE = 0.5
 """Relative standard error above which a parameter is reported as not identifiable."""
@@ -659,7 +659,7 @@ def fit_joint(
             the standard errors; where it exceeds `DISCRETISATION_TOLERANCE`, refine the
             meshes (sized for the fitted fabric's bending length, at least twice as fine)
             and fit again from there, up to `MAX_REFINEMENTS` times. A mesh given by
-            `resolution` or `elements` is kept.
+            `resolution`, `elements` or `grading` is kept.
         scale: expected relative standard errors of free parameters by name (e.g. the
             `relative_stderr()` of earlier fits of the same fabric): they scale the
             optimiser's variables (`variable_scale`). Parameters not named are scaled by
@@ -691,7 +691,7 @@ def fit_joint(
         made = make_terms(scene, target, kwargs, fabric, noise)
         terms.extend(made)
         # a mesh the user chose is kept (its discretisation error is still estimated)
-        mesh_given.extend([kwargs.get("resolution") is not None or kwargs.get("elements") is not None] * len(made))
+        mesh_given.extend([mesh_chosen(kwargs)] * len(made))
     problem = Problem(params, tuple(terms))
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)

@@ -200,8 +200,8 @@ class Term(eqx.Module):
         if self.scene != "cantilever":
             return self, None
         kw = dict(self.kwargs)
-        geometry = {k: kw.pop(k) for k in ("length", "width", "direction", "resolution", "elements", "mesh_seed")
-                    if k in kw}
+        geometry = {k: kw.pop(k) for k in ("length", "width", "direction", "resolution", "elements", "mesh_seed",
+                                           "grading") if k in kw}
         setup = lab.cantilever_scene(**geometry, mesh=kw.get("mesh", "grid"))
         # the mesh kind and element counts fix the arrays' shapes; the start is given
         kw["elements"] = lab.cantilever_elements(geometry.get("length", 0.15), geometry.get("width", 0.025),
@@ -210,10 +210,12 @@ class Term(eqx.Module):
 
     def refined(self, fabric: Fabric | None = None) -> "Term | None":
         """The term on a finer mesh; None where that is not implemented (scenes other than
-        the cantilever). Default: half the element size (twice the elements each way), to
-        estimate the fit's discretisation error. With `fabric`: twice the elements along
-        the strip or, if more, those `lab.cantilever_elements` gives for the fabric's
-        bending length, to refit on."""
+        the cantilever). Default: half the element size (twice the elements each way, the
+        same grading), to estimate the fit's discretisation error. With `fabric`, to refit
+        on: a grid strip graded for the fabric's bending length (`lab.cantilever_grading`)
+        if it is graded less, with the same elements (the same compiled programs); else,
+        and on an irregular mesh, twice the elements along the strip or, if more, those
+        `lab.cantilever_elements` gives for the fabric's bending length."""
         if self.scene != "cantilever":
             return None
         kw = dict(self.kwargs)
@@ -221,8 +223,12 @@ class Term(eqx.Module):
         n_u, n_v = lab.cantilever_elements(length, width, kw.pop("resolution", None), kw.pop("elements", None))
         if fabric is None:
             kw["elements"] = (2 * n_u, 2 * n_v)
+            return dataclasses.replace(self, kwargs=tuple(sorted(kw.items())))
+        c = float(lab.strip_bending_length(fabric, kw.get("direction", "warp")))
+        grading = lab.cantilever_grading(length, c)
+        if kw.get("mesh", "grid") == "grid" and grading > kw.get("grading", 0.0) + REGRADE:
+            kw["grading"], kw["elements"] = grading, (n_u, n_v)
         else:
-            c = float(lab.strip_bending_length(fabric, kw.get("direction", "warp")))
             kw["elements"] = (max(2 * n_u, lab.cantilever_elements(length, width, bending_length=c)[0]), n_v)
         return dataclasses.replace(self, kwargs=tuple(sorted(kw.items())))
 
@@ -267,6 +273,31 @@ def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape, measure: Call
         q.append(np.atleast_1d(np.asarray(measure(run_scene(scene, fabric, reseeded(items, k))))))
     diffs = [q[i] - q[j] for i in range(len(q)) for j in range(i)]
     return float(np.sqrt(np.mean(np.square(diffs)) / 2))
+
+
+REGRADE = 0.5
+"""How much more graded (`lab.cantilever_grading`) than its mesh a fitted fabric must want a
+strip to be before a refit regrades it instead of refining it: near the best grading the
+error hardly depends on it (a change of 0.5 in a moved the chord angle's error by at most
+9 % at L/c = 1.5, 2.2, 3 and 4; see `lab.CANTILEVER_GRADING`)."""
+
+
+MESH_ARGUMENTS = ("resolution", "elements", "grading")
+"""A cantilever's arguments that choose its mesh: a fit keeps a mesh chosen by them."""
+
+
+def mesh_chosen(kwargs: dict) -> bool:
+    """Whether a cantilever's arguments choose its mesh (`MESH_ARGUMENTS`)."""
+    return any(kwargs.get(k) is not None for k in MESH_ARGUMENTS)
+
+
+def graded_for(kwargs: dict, bending_length: float) -> dict:
+    """A cantilever's arguments with its grid strip graded for this bending length (m),
+    `lab.cantilever_grading`; unchanged if they choose the mesh, the mesh is irregular, or
+    the bending length is not finite."""
+    if mesh_chosen(kwargs) or kwargs.get("mesh", "grid") != "grid" or not np.isfinite(bending_length):
+        return kwargs
+    return {**kwargs, "grading": lab.cantilever_grading(kwargs.get("length", 0.15), bending_length)}
 
 
 def _strip_kwargs(fabric: Fabric, kwargs: dict) -> dict:
@@ -319,7 +350,8 @@ def _lab_number_terms(scene, target, kwargs: dict, start: Fabric) -> tuple[Term,
         check_overhangs(target, strip)
         terms = []
         for direction, c in target.grains():
-            items = tuple(sorted(_strip_kwargs(start, {**kwargs, "length": 2 * c, "direction": direction}).items()))
+            items = tuple(sorted(graded_for(_strip_kwargs(start, {**kwargs, "length": 2 * c,
+                                                                   "direction": direction}), c).items()))
             terms.append(Term("cantilever", items, "length", jnp.asarray([c]), jnp.asarray(target.sd)))
         return tuple(terms)
     if isinstance(target, KES):
@@ -371,6 +403,7 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     target = load_target(target, pixel_size=kwargs.pop("pixel_size", None), center=kwargs.pop("center", None))
     if scene == "cantilever":
         kwargs = _strip_kwargs(start, kwargs)
+        kwargs = graded_for(kwargs, scan_bending_length(target.points, kwargs.get("length", 0.15)))
     items = tuple(sorted(kwargs.items()))
     drape = None if scene == "cantilever" else run_scene(scene, start, items)
     continue_from = drape.positions if scene == "cusick" else None
@@ -389,6 +422,22 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     data = np.asarray(shadow_quantiles(jnp.asarray(radii)))
     noise = float(np.hypot(noise, fold_spread(scene, start, kwargs, drape)))
     return Term(scene, items, "contour", jnp.asarray(data), jnp.asarray(noise), continue_from, jnp.asarray(nodes))
+
+
+def scan_bending_length(points: np.ndarray, length: float) -> float:
+    """The bending length (m) of a scanned cantilever strip (`lab.bending_length_from_chord`)
+    from the chord to its tip: the median direction of the 5 % of points (x > 0) farthest
+    from the clamp edge (x = z = 0), so that a few stray points do not decide it. NaN if
+    the scan shows no overhang. It sizes the strip's mesh (`lab.cantilever_grading`),
+    from the data rather than the fit's start."""
+    p = np.asarray(points, float)
+    p = p[p[:, 0] > 0]
+    if len(p) < 3:
+        return float("nan")
+    d = np.hypot(p[:, 0], p[:, 2])
+    far = p[d >= np.quantile(d, 0.95)]
+    angle = np.degrees(np.median(np.arctan2(-far[:, 2], far[:, 0])))
+    return lab.bending_length_from_chord(float(length), float(angle))
 
 
 def _reading_term(scene: str, target, kwargs: dict, start: Fabric) -> Term:

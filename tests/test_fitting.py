@@ -44,13 +44,14 @@ def test_cantilever_bend_recovered_within_uncertainty(cotton, strips):
     assert abs(fitted - 1.6e-5) < 3 * sd and sd < 0.02 * fitted
     np.testing.assert_allclose(result.fabric.bend[1] / result.fabric.bend[0], 1e-5 / 1.6e-5)  # ratio kept
     assert result.rms[0] == pytest.approx(5e-4, rel=0.2)  # down to the noise (its normal component)
-    # the 15 cm strip is 7.5 bending lengths long: the default 32 elements err by ~6 %, so
-    # the fit refined the mesh once, to 16 elements per bending length, and fitted again
-    assert dict(result.terms[0].kwargs)["elements"] == (128, 5)
-    # the optimiser's evaluations on both meshes, 2 for the variable scaling, and on each
-    # mesh 2 for the uncertainty and 2 for the discretisation estimate (the strip on its
-    # own and on a finer mesh)
-    assert result.n_evals == len(result.history) + 2 + 2 * (2 + 2) and result.seconds > 0
+    # the 15 cm strip is 7.5 bending lengths long: 32 even elements would err by ~6 %; its
+    # mesh is graded for the bending length the scan shows, so it is fitted once, on 32
+    kw = dict(result.terms[0].kwargs)
+    c = float(lab.strip_bending_length(cotton, "warp"))
+    assert "elements" not in kw and kw["grading"] == pytest.approx(lab.cantilever_grading(0.15, c), abs=0.3)
+    # the optimiser's evaluations, 2 for the variable scaling, 2 for the uncertainty and 2
+    # for the discretisation estimate (the strip on its own and on a finer mesh)
+    assert result.n_evals == len(result.history) + 2 + 2 + 2 and result.seconds > 0
     assert 0 < result.discretisation["bend"][0] < min(sd, 0.01 * fitted)
 
 

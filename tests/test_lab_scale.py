@@ -144,3 +144,56 @@ def test_the_discretisation_error_is_estimated_and_in_the_uncertainty(cotton):
                           length=length, elements=(8, 2), discretisation=False)
     assert refined.discretisation["bend"][0] == 0.0
     assert refined.stderr["bend"][0] < result.stderr["bend"][0]
+
+
+def test_grading_is_checked_and_sized_from_the_bending_length():
+    assert lab.cantilever_grading(0.02, 0.025) == 0.0  # no longer than c: evenly spaced
+    assert lab.cantilever_grading(0.10, 0.025) == pytest.approx(lab.CANTILEVER_GRADING * np.log(4.0))
+    assert lab.cantilever_grading(1.0, 0.01) == lab.MAX_GRADING
+    for bad in (-1.0, float("nan"), "steep", 60.0):
+        with pytest.raises(ValueError, match="grading"):
+            lab.cantilever_scene(0.05, grading=bad)
+    with pytest.raises(ValueError, match="grading"):
+        lab.cantilever_scene(0.05, mesh="delaunay", grading=1.0)
+
+
+def test_a_graded_strip_resolves_a_long_strips_clamp_on_the_same_mesh_topology():
+    c, length = 0.02, 0.12  # six bending lengths: the strip bends in a layer of about c at the clamp
+    bend = 0.2 * cj.GRAVITY * c**3
+    fabric = cj.Fabric(density=0.2, stretch=(5000.0, 3000.0), shear=50.0, bend=(bend, bend))
+    nodes = np.asarray(lab.heavy_elastica(jnp.asarray((length / c) ** 3), n=2000))
+    exact = np.degrees(np.arctan2(nodes[-1, 1], nodes[-1, 0]))
+    even = lab.cantilever(fabric, length=length)
+    kept = _settle.n_programs
+    graded = lab.cantilever(fabric, length=length, grading=lab.cantilever_grading(length, c))
+    assert _settle.n_programs == kept  # the grading is data: the same compiled solver
+    np.testing.assert_array_equal(even.faces, graded.faces)
+    u = np.unique(np.asarray(graded.uv[:, 0]))
+    steps = np.diff(u[u >= 0])
+    assert np.all(np.diff(steps) > 0) and steps[-1] > 20 * steps[0]  # finest at the clamp
+    assert abs(float(lab.chord_angle(even)) - exact) > 0.1
+    assert abs(float(lab.chord_angle(graded)) - exact) < 0.03
+
+
+def test_a_fit_grades_each_strip_for_the_bending_length_its_measurement_shows(cotton):
+    from fitting.terms import make_terms, scan_bending_length
+
+    c, length = 0.02, 0.10
+    bend = float(cotton.density) * cj.GRAVITY * c**3
+    points = elastica_points(length, (length / c) ** 3)
+    assert scan_bending_length(points, length) == pytest.approx(c, rel=0.02)  # the exact elastica's
+    assert lab.bending_length_from_chord(length, 89.9) != lab.bending_length_from_chord(length, 89.9)  # NaN
+    (term,) = make_terms("cantilever", points, {"length": length}, cotton, 5e-4)
+    assert dict(term.kwargs)["grading"] == pytest.approx(lab.cantilever_grading(length, c), abs=0.3)
+    (chosen,) = make_terms("cantilever", points, {"length": length, "elements": (32, 5)}, cotton, 5e-4)
+    assert "grading" not in dict(chosen.kwargs)  # a mesh the user chose is kept
+    terms = make_terms("cantilever", fitting.BendingLength(warp=0.02, weft=0.015), {}, cotton, 5e-4)
+    assert [dict(t.kwargs)["grading"] for t in terms] == pytest.approx([lab.cantilever_grading(2.0, 1.0)] * 2)
+    # the long strip is fitted once, on its graded default mesh, to well within 1 %
+    start = cotton.replace(bend=jnp.array([2 * bend, 2 * bend]))
+    result = fitting.fit("cantilever", points, fabric=start, free=("bend",), length=length)
+    assert result.converged, result.message
+    fitted_on = dict(result.terms[0].kwargs)
+    assert "elements" not in fitted_on and fitted_on["grading"] == dict(term.kwargs)["grading"]  # not refitted
+    assert abs(result.values["bend"][0] / bend - 1) < 0.005
+    assert abs(result.discretisation["bend"][0]) < 0.005 * bend
