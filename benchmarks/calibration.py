@@ -14,8 +14,9 @@ includes compilation; every strip here has the default topology, so only the fir
 compiles).
 
 `--many N`: N fits in one process of strips 3–12 cm long (lengths spread evenly, fabric
-fixed), each to the elastica of its own strip: total time, the time of the first fit, the
-median of the others, peak RSS, and the process's memory mappings after each tenth fit.
+fixed), each to the elastica of its own strip (made before the fits start): total time of
+the fits, the time of the first fit, the median of the others, peak RSS, and the process's
+memory mappings after each tenth fit.
 """
 
 from __future__ import annotations
@@ -72,9 +73,10 @@ def elastica_scan(length: float, gamma: float) -> np.ndarray:
     return np.concatenate([np.stack([x, np.full(ALONG, v), z], 1) for v in np.linspace(0, WIDTH, ACROSS)])
 
 
-def one_fit(density: float, bend: float, length: float, direction: str) -> dict:
+def one_fit(density: float, bend: float, length: float, direction: str, target: np.ndarray | None = None) -> dict:
     fabric = cj.Fabric(density=density, stretch=(5000.0, 3000.0), shear=50.0, bend=(START * bend, START * bend))
-    target = elastica_scan(length, density * cj.GRAVITY * length**3 / bend)
+    if target is None:
+        target = elastica_scan(length, density * cj.GRAVITY * length**3 / bend)
     t0 = time.perf_counter()
     result = fit("cantilever", target, fabric=fabric, free=("bend",), length=length, direction=direction)
     seconds = time.perf_counter() - t0
@@ -103,17 +105,20 @@ def many(n: int) -> None:
     density, c = 0.2, 0.025
     bend = density * cj.GRAVITY * c**3
     lengths = np.linspace(0.03, 0.12, n)
+    # the targets first: each exact elastica takes ~0.3 s, which is not the fits' time
+    targets = [elastica_scan(float(length), density * cj.GRAVITY * length**3 / bend) for length in lengths]
     t_start, times, errors = time.perf_counter(), [], []
-    for i, length in enumerate(lengths):
-        record = one_fit(density, bend, float(length), "warp")
+    for i, (length, target) in enumerate(zip(lengths, targets)):
+        record = one_fit(density, bend, float(length), "warp", target)
         times.append(record["seconds"])
         errors.append(record["relative_error"])
         if (i + 1) % 10 == 0 or i == 0:
             emit({"fits_done": i + 1, "maps": maps(), "peak_rss_mb": peak_rss_mb(), "last_s": record["seconds"]})
     total = time.perf_counter() - t_start
     warm = statistics.median(times[1:]) if n > 1 else math.nan
+    mean = statistics.mean(times[1:]) if n > 1 else math.nan
     emit({"summary": "many", "fits": n, "total_s": total, "first_s": times[0], "median_warm_s": warm,
-          "bound_s": n * warm + (times[0] - warm), "peak_rss_mb": peak_rss_mb(), "maps": maps(),
+          "mean_warm_s": mean, "bound_s": n * warm + (times[0] - warm), "peak_rss_mb": peak_rss_mb(), "maps": maps(),
           "max_abs_relative_error": max(abs(e) for e in errors)})
 
 

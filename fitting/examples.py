@@ -173,10 +173,14 @@ def fit_five(measurements: list[tuple], start: cj.Fabric, progress=None, stage=N
     bending = fit_joint(strips, fabric=membrane.fabric, free=BENDING, **quiet)
     stage(3, "all five parameters to all the tests together")
     scale = {**membrane.relative_stderr(), **bending.relative_stderr()}
-    # the strips on the meshes stage 2 refined them to (the joint fit keeps them)
-    meshes = {id(m): dict(t.kwargs).get("elements") for m, t in zip(strips, bending.terms)}
-    measurements = [(m[0], m[1], {**m[2], "elements": meshes[id(m)]}) if meshes.get(id(m)) else m
-                    for m in measurements]
+    # the strips on the meshes stage 2 refined or regraded them to (they then name their
+    # elements; the joint fit keeps them)
+    meshes = {}
+    for m, t in zip(strips, bending.terms):
+        kw = dict(t.kwargs)
+        if kw.get("elements") is not None:
+            meshes[id(m)] = {k: kw[k] for k in ("elements", "grading") if k in kw}
+    measurements = [(m[0], m[1], {**m[2], **meshes[id(m)]}) if id(m) in meshes else m for m in measurements]
     return fit_joint(measurements, fabric=bending.fabric, free=FIVE, progress=progress, scale=scale, **options)
 
 
