@@ -255,7 +255,13 @@ def _drape(scene: str, fabric, args, label: str):
     progress = Progress(label)
     irregular = getattr(args, "mesh", "structured") == "delaunay"
     if scene == "cantilever":
-        drape = lab.cantilever(fabric, **scene_arguments(args, scene), resolution=args.resolution,
+        geometry = scene_arguments(args, scene)
+        # the default grid strip is graded for this fabric's bending length along it (a
+        # strip much longer than c bends at the clamp); an even spacing asked for is kept
+        graded = not irregular and args.resolution is None
+        grading = lab.cantilever_grading(geometry["length"], float(lab.strip_bending_length(
+            fabric, geometry["direction"]))) if graded else 0.0
+        drape = lab.cantilever(fabric, **geometry, resolution=args.resolution, grading=grading,
                                mesh="delaunay" if irregular else "grid", progress=progress)
     elif scene in EXTENSIONS:
         test = lab.tensile if scene == "tensile" else lab.bias_extension

@@ -1,6 +1,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from clothjax.cli import main
@@ -37,6 +38,18 @@ def test_drape_writes_file(tmp_path):
                "--direction", "weft")
     assert proc.returncode == 0, proc.stderr
     assert "chord angle" in proc.stdout and out.exists()
+
+
+def test_a_long_strip_is_draped_on_a_mesh_graded_for_its_fabric(tmp_path, capsys):
+    import h5py
+
+    out = tmp_path / "strip.h5"  # 15 cm of cotton: 7.5 bending lengths
+    assert main(["drape", "cantilever", "--out", str(out), "--length", "0.15"]) == 0
+    with h5py.File(out) as f:
+        u = np.unique(np.asarray(f["uv"])[:, 0])
+    steps = np.diff(u[u >= 0])
+    assert len(steps) == 32 and steps[-1] > 10 * steps[0]  # finest at the clamp, same element count
+    assert "chord angle" in capsys.readouterr().out
 
 
 def test_drape_on_an_irregular_mesh(tmp_path, capsys):
