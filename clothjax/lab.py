@@ -316,7 +316,7 @@ def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direc
     if setup is None:
         setup = cantilever_scene(length, width, direction, resolution, mesh, int(mesh_seed),
                                  None if elements is None else tuple(np.atleast_1d(elements).tolist()),
-                                 float(grading))
+                                 grading)
         geometry = {"length": float(length), "width": float(width), "grain_angle": GRAINS[direction]}
     elif start is None:
         raise ValueError("a cantilever from a given setup needs a start shape")
