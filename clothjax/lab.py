@@ -150,6 +150,10 @@ def cantilever_elements(length: float, width: float, resolution: float | None = 
     return max(2, round(length / h)), max(1, round(width / h))
 
 
+MAX_GRADING = round(CANTILEVER_GRADING * math.log(10.0), 2)
+"""The largest grading `cantilever_grading` gives (at L = 10 c, the longest strip measured)."""
+
+
 def cantilever_grading(length: float, bending_length: float) -> float:
     """The grading a of a cantilever strip of this overhang (m) for a fabric of this
     bending length along it (m): its elements follow s(ξ) = L (e^{aξ} − 1) / (e^a − 1)
@@ -159,10 +163,6 @@ def cantilever_grading(length: float, bending_length: float) -> float:
     measured). The element count, and so the mesh topology, does not change."""
     ratio = _length(length, "length") / _length(bending_length, "bending_length")
     return min(max(0.0, CANTILEVER_GRADING * math.log(ratio)), MAX_GRADING)
-
-
-MAX_GRADING = round(CANTILEVER_GRADING * math.log(10.0), 2)
-"""The largest grading `cantilever_grading` gives (at L = 10 c, the longest strip measured)."""
 
 
 def _graded(length: float, n: int, grading: float) -> np.ndarray:

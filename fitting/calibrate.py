@@ -656,9 +656,10 @@ def fit_joint(
             the uncertainty of a fit that relies on a Cusick drape).
         discretisation: estimate the error the mesh causes (two more drapes per cantilever
             term, one at half the element size; `_discretisation_error`) and include it in
-            the standard errors; where it exceeds `DISCRETISATION_TOLERANCE`, refine the
-            meshes (sized for the fitted fabric's bending length, at least twice as fine)
-            and fit again from there, up to `MAX_REFINEMENTS` times. A mesh given by
+            the standard errors; where it exceeds `DISCRETISATION_TOLERANCE`, regrade the
+            strips for the fitted fabric's bending length (same elements), or where they
+            are graded already give them twice the elements (`Term.refined`), and fit
+            again from there, up to `MAX_REFINEMENTS` times. A mesh given by
             `resolution`, `elements` or `grading` is kept.
         scale: expected relative standard errors of free parameters by name (e.g. the
             `relative_stderr()` of earlier fits of the same fabric): they scale the
