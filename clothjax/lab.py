@@ -17,6 +17,7 @@ of 64 fabrics is `jax.vmap(lambda f: lab.cusick(f))(fabrics)`.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 
@@ -173,6 +174,14 @@ def _graded(length: float, n: int, grading: float) -> np.ndarray:
     return length * np.expm1(grading * xi) / np.expm1(grading)
 
 
+def _concrete():
+    """The context a cached scene is built in: `jax.ensure_compile_time_eval` when called
+    under a trace (e.g. the first `jax.jit(lab.cantilever)`), so that the cache never holds
+    tracers; none otherwise, where it would stage every array the scene holds through a
+    program of its own (a compile of ~20 ms per array shape: about 1 s per new mesh)."""
+    return jax.ensure_compile_time_eval() if isinstance(jnp.zeros(()), jax.core.Tracer) else contextlib.nullcontext()
+
+
 @functools.lru_cache(maxsize=64)
 def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str = "warp",
                      resolution: float | None = None, mesh: str = "grid",
@@ -218,8 +227,7 @@ def cantilever_scene(length: float = 0.15, width: float = 0.025, direction: str 
     if mesh == "grid":
         i, j = np.meshgrid(np.arange(-1, n_u + 1), np.arange(n_v + 1), indexing="ij")  # `meshing.grid`'s order
         index = np.stack([i.ravel(), j.ravel()], 1).astype(float)
-    # concrete even when first called under jit: the cache must never hold tracers
-    with jax.ensure_compile_time_eval():
+    with _concrete():
         # the grid strip keeps the compact stencils, exact to second order on it
         return cloth, Scene.build(cloth, held=held, ordering_uv=index,
                                   bending="structured" if mesh == "grid" else "consistent")
@@ -236,24 +244,31 @@ def heavy_elastica(gamma: Float[Array, ""], n: int = 48, continuation: int = 12,
     Returns:
         (n + 1, 2) dimensionless node positions (x/L, drop/L) from the clamp to the tip.
     """
+    # constants in numpy: under `jax.ensure_compile_time_eval` each jnp op would be a program
     ds = 1.0 / n
-    joint = jnp.full(n, ds).at[0].set(0.5 * ds)  # the clamp joint bends over half a segment
-    mass = jnp.full(n, ds).at[-1].set(0.5 * ds)  # nodes 1..n (the tip carries half a segment)
+    joint = np.full(n, ds)
+    joint[0] = 0.5 * ds  # the clamp joint bends over half a segment
+    mass = np.full(n, ds)
+    mass[-1] = 0.5 * ds  # nodes 1..n (the tip carries half a segment)
+    # E = ½ Σ turn²/joint − Γ Σ mass·drop; segment j lifts every node beyond it
+    beyond = ds * np.cumsum(mass[::-1])[::-1]
+    stiff = 1.0 / joint
+    stiff_next = np.append(stiff[1:], 0.0)
+    dl, du = np.append(0.0, -stiff_next[:-1]), np.append(-stiff_next[:-1], 0.0)
 
-    def energy(theta, g):
-        turn = jnp.diff(theta, prepend=0.0)
-        drop = jnp.cumsum(ds * jnp.sin(theta))
-        return 0.5 * jnp.sum(turn**2 / joint) - g * jnp.sum(mass * drop)
-
-    grad, hess = jax.grad(energy), jax.hessian(energy)
+    def newton_step(theta, g):
+        # Gradient and Hessian written out: the Hessian is tridiagonal, so a step is O(n)
+        # and the program compiles in a fraction of a second (a dense jax.hessian and
+        # solve took seconds to compile and, eagerly under vmap, seconds to run).
+        moment = jnp.diff(theta, prepend=0.0) * stiff
+        grad = moment - jnp.append(moment[1:], 0.0) - g * beyond * jnp.cos(theta)
+        diag = stiff + stiff_next + g * beyond * jnp.sin(theta)
+        return theta - lax.linalg.tridiagonal_solve(jnp.asarray(dl, diag.dtype), diag, jnp.asarray(du, diag.dtype),
+                                                    grad[:, None])[:, 0]
 
     def stage(k, theta):
         g = gamma * ((k + 1) / continuation) ** 2
-
-        def step(_, th):
-            return th - jnp.linalg.solve(hess(th, g), grad(th, g))
-
-        return lax.fori_loop(0, newton, step, theta)
+        return lax.fori_loop(0, newton, lambda _, th: newton_step(th, g), theta)
 
     theta = lax.fori_loop(0, continuation, stage, jnp.zeros(n, dtype=jnp.result_type(float)))
     nodes = jnp.cumsum(ds * jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1), axis=0)
@@ -391,8 +406,9 @@ at Γ = ρ g L³ / B = 8 has a chord angle of 41.49°)."""
 def _peirce_slope() -> float:
     """dθ/d ln Γ of the heavy elastica's chord angle at Γ = 8, degrees (≈ 24.2)."""
     with jax.ensure_compile_time_eval():  # a number even when first asked for under jit
-        chord = lambda g: float(jnp.degrees(jnp.arctan2(*heavy_elastica(g, n=400)[-1, ::-1])))
-        return (chord(8.0 * 1.01) - chord(8.0 / 1.01)) / (2 * math.log(1.01))
+        tips = np.asarray(jax.vmap(lambda g: heavy_elastica(g, n=400)[-1])(jnp.asarray([8.0 * 1.01, 8.0 / 1.01])))
+        chords = np.degrees(np.arctan2(tips[:, 1], tips[:, 0]))
+        return float(chords[0] - chords[1]) / (2 * math.log(1.01))
 
 
 def standard_bending_length(drape: Drape) -> Float[Array, ""]:
@@ -464,7 +480,7 @@ def pull_scene(length: float = 0.20, width: float = 0.05, direction: str = "warp
         cloth = meshing.triangulate(box, h, points=points[inside], grain=grain)
     u = cloth.uv[:, 0]
     held = (u <= 1e-9 * length) | (u >= length * (1 - 1e-9))
-    with jax.ensure_compile_time_eval():  # see cantilever_scene
+    with _concrete():
         # a flat specimen pulled in its plane stays flat: bending only keeps the sheared,
         # unstretched cloth from buckling, and the compact stencils do that at half the cost
         return cloth, Scene.build(cloth, held=held, gravity=(0.0, 0.0, 0.0),
@@ -677,7 +693,7 @@ def cusick_scene(specimen_diameter: float = 0.30, support_diameter: float = 0.18
     # and outside its rim: the clamped cloth just touches the support, and the support
     # only pushes cloth that folds back under it.
     margin = CONTACT_MARGIN
-    with jax.ensure_compile_time_eval():  # see cantilever_scene
+    with _concrete():
         support = SupportDisc(Rs - margin, top=-margin, rim=1e-3)
         # every rotation of the disc mesh shares the banded layout of the unturned one:
         # fits that simulate several seeds compile the solve once
