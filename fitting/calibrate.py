@@ -208,6 +208,11 @@ def _term_evaluation(params: Parameters, term: Term, x, settled, setup=None):
 
 _evaluate_term = lru_jit(_term_evaluation)
 
+_term_residuals = lru_jit(lambda term, drape: term.residuals(drape))
+"""`Term.residuals` compiled: for a term given as `Term.shared` gives it (one program per
+mesh topology), where the residuals of a new mesh are wanted without their gradient (run
+op by op, a scan's point-to-surface distances on a new mesh took ~1 s)."""
+
 
 def _follow(problem: Problem, shapes) -> Problem:
     """The problem with its Cusick drapes continuing from `shapes` (the same folds, settled
@@ -513,7 +518,7 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: i
     scale = np.where(dead, 0.0, 1.0 / np.where(dead, 1.0, norms))
     cov = cov_s * np.outer(scale, scale)  # (JᵀJ)⁻¹ on the constrained directions
     cov_fold, n_fold = _fold_covariance(problem, x, r, J, weight, cov, fold_repeats)
-    error, n_fine = _discretisation_error(problem, x, hessian) if discretisation else (np.zeros(P), 0)
+    error, n_fine = _discretisation_error(problem, x, hessian, rs) if discretisation else (np.zeros(P), 0)
     cov = cov + cov_fold + np.outer(np.nan_to_num(error), np.nan_to_num(error))
     unconstrained = dead | np.any(null[None, :] & (V**2 > 1e-12), axis=1)
     sd = np.where(unconstrained, np.inf, np.sqrt(np.clip(np.diag(cov), 0, None)))
@@ -533,37 +538,53 @@ DISCRETISATION_ORDER = 2
 chord angle error falls 3.7× per halving)."""
 
 
-def _discretisation_error(problem: Problem, x: np.ndarray, hessian: np.ndarray) -> tuple[np.ndarray, int]:
+def _discretisation_error(problem: Problem, x: np.ndarray, hessian: np.ndarray,
+                          rs: np.ndarray) -> tuple[np.ndarray, int]:
     """Estimated error of the fitted log-factors x (p,) due to the mesh, and the drapes it took.
 
-    Every term that can be refined (`Term.refined`: the cantilever) is simulated once more
-    at x on a mesh of half the element size. The Newton step that the change in the loss
-    gradient would cause, δx = −H⁻¹ Δ∇(½ Σ r²) with H the loss's Hessian (`hessian`, (p, p)),
-    is the refit the finer mesh would give (gradients, not residual differences: point-to-
-    surface distances are unsigned, and their changes are far from linear where a scan fits
-    well). With error ∝ hᵏ (`DISCRETISATION_ORDER`), the fit on this mesh is off by
-    −δx / (1 − 2⁻ᵏ) (this minus the limit of fine meshes); NaN in directions H does not
-    constrain."""
-    change, n = np.zeros(problem.size), 0
-    fabric = problem.params.fabric(jnp.asarray(x))
-    for term in problem.terms:
+    Every term that can be refined (`Term.refined`: the cantilever) is simulated again on a
+    mesh of half the element size. The Newton step that the change in the loss gradient
+    would cause, δx = −H⁻¹ Δ∇(½ Σ r²) with H the loss's Hessian (`hessian`, (p, p)), is the
+    refit the finer mesh would give (gradients, not residual differences: point-to-surface
+    distances are unsigned, and their changes are far from linear where a scan fits well).
+    Both gradients are central differences with the uncertainty's step (`FD_STEP`): on this
+    mesh from its residuals `rs` ((2p, M): at x + FD_STEP eᵢ, then at x − FD_STEP eᵢ), on
+    the finer one from two drapes per parameter the term responds to, so that their
+    truncation errors cancel and the finer mesh needs only its solver compiled, not its
+    gradient (a compile of seconds for each new mesh). With error ∝ hᵏ
+    (`DISCRETISATION_ORDER`), the fit on this mesh is off by −δx / (1 − 2⁻ᵏ) (this minus
+    the limit of fine meshes); NaN in directions H does not constrain."""
+    P = problem.size
+    change, n = np.zeros(P), 0
+    half_squares = lambda r: 0.5 * np.sum(np.where(np.isfinite(r), r, 0.0) ** 2)
+    for term, rows in zip(problem.terms, problem.term_rows()):
         fine = term.refined()
         if fine is None:
             continue
-        gradients = []
-        for t in (term, fine):
-            drape = t.drape(fabric)
-            n += 1
-            if not bool(jnp.all(drape.converged)):
+        plus, minus = rs[:P, rows], rs[P:, rows]
+        sensitivity = np.linalg.norm(plus - minus, axis=1)
+        # a parameter the term hardly responds to (a strip's stretch) moves its gradient by
+        # as little on the finer mesh
+        responds = sensitivity > 1e-3 * max(sensitivity.max(initial=0.0), 1e-300)
+        term_change, shared = np.zeros(P), fine.shared()[0]
+        for i in np.flatnonzero(responds):
+            halves = []
+            for sign in (1.0, -1.0):
+                drape = fine.drape(problem.params.fabric(jnp.asarray(x + sign * FD_STEP * np.eye(P)[i])))
+                n += 1
+                if not bool(jnp.all(drape.converged)):
+                    break
+                halves.append(half_squares(np.asarray(_term_residuals(shared, drape))))
+            if len(halves) < 2:
                 warnings.warn(f"the refined {term.scene} drape did not settle: its discretisation error is not "
                               "estimated", stacklevel=4)
                 break
-            shared, setup = t.shared()
-            gradients.append(np.asarray(_evaluate_term(problem.params, shared, x, drape.positions, setup)[1]))
+            coarse = (half_squares(plus[i]) - half_squares(minus[i])) / (2 * FD_STEP)
+            term_change[i] = (halves[0] - halves[1]) / (2 * FD_STEP) - coarse
         else:
-            change += gradients[1] - gradients[0]
+            change += term_change
     if n == 0:
-        return np.zeros(problem.size), 0
+        return np.zeros(P), 0
     w, V = np.linalg.eigh(hessian)
     ok = w > 1e-10 * max(w.max(initial=0.0), 1e-300)
     step = -(V[:, ok] / w[ok]) @ (V[:, ok].T @ change)
