@@ -84,31 +84,37 @@ def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcin
     at most `max_steps` iterations, stopping at ‖r‖ ≤ forcing ‖b‖ or when a search
     direction has negative curvature. Then the last iterate is returned, or — at the
     first iteration — the preconditioned gradient direction P b, which is downhill and,
-    unlike a Newton step of the positive definite model, leads away from saddle points."""
+    unlike a Newton step of the positive definite model, leads away from saddle points.
+
+    Returns (x, xᵀAx): the curvature along x comes with it (a CG iterate from 0 has
+    xᵀAx = bᵀx), so the caller need not apply A once more."""
     z = precondition(b)
-    state = (jnp.zeros_like(b), b, z, z, jnp.vdot(b, z), jnp.asarray(0), jnp.asarray(False))
+    zero = jnp.zeros((), b.dtype)
+    state = (jnp.zeros_like(b), zero, b, z, z, jnp.vdot(b, z), jnp.asarray(0), jnp.asarray(False))
     target = forcing * jnp.linalg.norm(b)
 
     def cond(state):
-        x, r, z, p, rz, k, stop = state
+        x, xax, r, z, p, rz, k, stop = state
         return (k < max_steps) & ~stop
 
     def body(state):
-        x, r, z, p, rz, k, _ = state
+        x, xax, r, z, p, rz, k, _ = state
         ap = hvp(p)
         pap = jnp.vdot(p, ap)
         negative = ~(pap > 0)
         alpha = rz / jnp.where(negative, 1.0, pap)
         # negative curvature: keep x, or take P b if there is no iterate yet
         x = jnp.where(negative, jnp.where(k == 0, p, x), x + alpha * p)
+        xax = jnp.where(negative, jnp.where(k == 0, pap, xax), jnp.vdot(b, x))
         r = r - alpha * ap
         z = precondition(r)
         rz_new = jnp.vdot(r, z)
         p = z + (rz_new / jnp.where(rz == 0, 1.0, rz)) * p
         done = negative | (jnp.linalg.norm(r) <= target)
-        return x, r, z, p, rz_new, k + 1, done
+        return x, xax, r, z, p, rz_new, k + 1, done
 
-    return lax.while_loop(cond, body, state)[0]
+    x, xax, *_ = lax.while_loop(cond, body, state)
+    return x, xax
 
 
 def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_growth: int = 4,
@@ -116,32 +122,35 @@ def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_g
     """Step length t along dq: backtrack to Armijo's condition from t = 1, or, when the
     full step is accepted at once, keep doubling it while the energy falls (the tangent
     stiffness overestimates the stiffness of cloth that is about to fold), up to 2^max_growth
-    and to no more than t = `longest`."""
+    and to no more than t = `longest`.
+
+    One loop evaluates every trial step, so the energy appears once in the compiled
+    program (each copy of it costs compile time: the solver is compiled per mesh)."""
     tiny = lambda t: jnp.abs(t * slope) <= 1e-12 * (jnp.abs(e) + 1e-300)
+    may_grow = ~tiny(1.0) & (2.0 <= longest)  # below round-off, a longer step is noise
 
-    def back_cond(c):
-        t, e_t, k = c
-        return ~((e_t <= e + 1e-4 * t * slope) | tiny(t)) & (k < 30)
+    def cond(c):
+        return ~c[-1]
 
-    def back_body(c):
-        t, _, k = c
-        return 0.5 * t, energy(path(0.5 * t)), k + 1
+    def body(c):
+        t_try, t, e_t, growing, halvings, doublings, _ = c
+        e_try = energy(path(t_try))
+        # backtracking: t_try = 2^-halvings
+        settled = (e_try <= e + 1e-4 * t_try * slope) | tiny(t_try) | (halvings >= 30)
+        grow = settled & (halvings == 0) & (e_try < e) & may_grow
+        # growing: t_try = 2 t, which `longest` allows
+        better = growing & (e_try < e_t)
+        take = jnp.where(growing, better, settled)
+        t, e_t = jnp.where(take, t_try, t), jnp.where(take, e_try, e_t)
+        doublings = doublings + better
+        more = jnp.where(growing, better & (doublings < max_growth) & (2.0 * t <= longest), grow)
+        done = jnp.where(growing, ~more, settled & ~grow)
+        t_next = jnp.where(growing | grow, 2.0 * t, 0.5 * t_try)
+        return t_next, t, e_t, growing | grow, halvings + ~(growing | settled), doublings, done
 
-    t, e_t, k = lax.while_loop(back_cond, back_body, (jnp.asarray(1.0), energy(path(1.0)), jnp.asarray(0)))
-
-    def grow_cond(c):
-        t, e_t, e_next, k = c
-        return (e_next < e_t) & (k < max_growth) & (2.0 * t <= longest)
-
-    def grow_body(c):
-        t, _, e_next, k = c
-        return 2.0 * t, e_next, energy(path(4.0 * t)), k + 1
-
-    t, e_t, _, _ = lax.cond(
-        (k == 0) & (e_t < e) & ~tiny(1.0) & (2.0 <= longest),  # below round-off, a longer step is noise
-        lambda: lax.while_loop(grow_cond, grow_body, (t, e_t, energy(path(2.0 * t)), jnp.asarray(0))),
-        lambda: (t, e_t, e_t, jnp.asarray(0)),
-    )
+    one = jnp.asarray(1.0, dtype=jnp.result_type(e))
+    c = (one, one, e, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(False))
+    _, t, e_t, *_ = lax.while_loop(cond, body, c)
     return t, e_t
 
 
@@ -194,10 +203,13 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             grad = lambda y: jax.grad(_free_energy)(y, params)
             energy = lambda y: _free_energy(y, params)
             hvp = lambda d: jax.jvp(grad, (q,), (d,))[1] + mu * mdiag * d
-            dq = _pcg(hvp, precondition, -g, cg_steps)
-            dq = jnp.where(jnp.all(jnp.isfinite(dq)), dq, 0.0)
+            dq, dq_curvature = _pcg(hvp, precondition, -g, cg_steps)
+            finite = jnp.all(jnp.isfinite(dq)) & jnp.isfinite(dq_curvature)
+            dq = jnp.where(finite, dq, 0.0)
             if max_move is None:
                 capped, longest = jnp.asarray(False), jnp.inf
+                # the model's curvature along dq without the damping (CG's own)
+                curvature = jnp.where(finite, dq_curvature, 0.0) - mu * jnp.vdot(dq, mdiag * dq)
             else:
                 # No particle moves farther than max_move in one step (nor tunnels through a
                 # body). Each is held back on its own: scaling the whole step by its longest
@@ -207,8 +219,8 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
                 dq = dq * jnp.minimum(1.0, max_move / jnp.maximum(length, 1e-300))
                 # the line search's longest step: t · (the farthest move) ≤ max_move
                 longest = max_move / jnp.maximum(jnp.max(jnp.linalg.norm(dq, axis=1)), 1e-300)
+                curvature = jnp.vdot(dq, hvp(dq) - mu * mdiag * dq)  # of the capped step
             slope = jnp.vdot(g, dq)
-            curvature = jnp.vdot(dq, hvp(dq) - mu * mdiag * dq)
             path = lambda t: q + t * dq
             t, e_t = _line_search(energy, path, e, slope, longest=longest)
             q_new = path(t)
