@@ -47,6 +47,7 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Bool, Float, Int
 
+from .compiled import to_device
 from .elements import AbstractElements
 from .fabric import Fabric
 from .mesh import Cloth, MeshError
@@ -370,13 +371,13 @@ class Bending(AbstractBending):
         widen = lambda a: np.concatenate([a, np.repeat(a[:, :1], k - a.shape[1], axis=1)], 1)  # weight-0 members
         index = np.concatenate([widen(tri_index), widen(edge_index)])
         stencil = np.concatenate([np.pad(a, ((0, 0), (0, 0), (0, k - a.shape[2]))) for a in (tri_stencil, edge_stencil)])
-        elements = dict(index=jnp.asarray(index, dtype=jnp.int32), stencil=jnp.asarray(stencil),
-                        rigidity=jnp.asarray(np.concatenate([tri_rigidity, edge_rigidity])),
-                        area=jnp.asarray(np.concatenate([tri_area, e_area])))
+        elements = dict(index=to_device(index, dtype=jnp.int32), stencil=to_device(stencil),
+                        rigidity=to_device(np.concatenate([tri_rigidity, edge_rigidity])),
+                        area=to_device(np.concatenate([tri_area, e_area])))
         pairs, parts = cls(**elements, rows=jnp.zeros((n, 0), jnp.int32),
                            row_parts=jnp.zeros((3, n, 0))).stiffness_parts(n)
         rows, row_parts = _by_rows(n, pairs, parts)
-        return cls(**elements, rows=jnp.asarray(rows, dtype=jnp.int32), row_parts=jnp.asarray(row_parts))
+        return cls(**elements, rows=to_device(rows, dtype=jnp.int32), row_parts=to_device(row_parts))
 
 
 def _by_rows(n: int, pairs: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -607,11 +608,11 @@ class StructuredBending(AbstractBending):
         kind = np.where(well_posed[:, None], kind, 2)  # (no free slopes to solve for)
         scale = 1.0 / ell**2
         return cls(
-            index=jnp.asarray(np.concatenate([tri, flap], 1)),
-            curvature=jnp.asarray((Minv @ R)[:, 3:] * scale),
-            free=jnp.asarray((Minv @ free_rhs)[:, 3:] * scale),
-            is_free=jnp.asarray(kind == 0),
-            area=jnp.asarray(area),
+            index=to_device(np.concatenate([tri, flap], 1)),
+            curvature=to_device((Minv @ R)[:, 3:] * scale),
+            free=to_device((Minv @ free_rhs)[:, 3:] * scale),
+            is_free=to_device(kind == 0),
+            area=to_device(area),
         )
 
 

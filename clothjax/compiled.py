@@ -25,6 +25,8 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 MAX_PROGRAMS = 12
 """Argument structures (mesh topologies, in practice) whose programs one function keeps."""
@@ -96,6 +98,18 @@ def lru_jit(fn: Callable | None = None, *, maxsize: int = MAX_PROGRAMS):
     if fn is None:
         return lambda f: LRUJit(f, maxsize)
     return LRUJit(fn, maxsize)
+
+
+def to_device(a, dtype=None) -> jax.Array:
+    """`jnp.asarray` for host data (NumPy arrays, lists, numbers), without compiling anything.
+
+    jnp.asarray copies a NumPy array through a small program compiled for its shape and
+    dtype (10–50 ms each time a new mesh brings new shapes: about 1 s for the ~40 arrays of
+    a scene); a transfer needs none. jax arrays and tracers go to jnp.asarray as they are."""
+    if isinstance(a, (jax.Array, jax.core.Tracer)):
+        return jnp.asarray(a, dtype)
+    host = np.asarray(a, dtype=dtype)
+    return jax.device_put(host.astype(jax.dtypes.canonicalize_dtype(host.dtype), copy=False))
 
 
 CACHE_VARIABLE = "CLOTHJAX_CACHE"

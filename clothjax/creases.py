@@ -27,6 +27,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .bending import AbstractBending
+from .compiled import to_device
 from .elements import AbstractElements
 from .fabric import Fabric
 
@@ -81,8 +82,8 @@ class Creases(AbstractElements):
         alpha = direction - grain
         s2, c2 = np.sin(alpha) ** 2, np.cos(alpha) ** 2
         weight = (length / width)[:, None] * np.stack([s2 * s2, s2 * c2, c2 * c2], 1)
-        return cls(index=jnp.asarray(index, dtype=jnp.int32), rest_angle=jnp.asarray(rest_angle),
-                   weight=jnp.asarray(weight))
+        return cls(index=to_device(index, dtype=jnp.int32), rest_angle=to_device(rest_angle),
+                   weight=to_device(weight))
 
     def stiffness(self, fabric: Fabric) -> Float[Array, " E"]:
         """K ℓ of every hinge, N·m."""

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .compiled import to_device
 from .fabric import Fabric
 
 FORMATS = (".h5", ".obj", ".ply", ".stl", ".png")
@@ -218,7 +219,7 @@ def as_drape(positions, faces, uv, fabric, held=None, **stats) -> Drape:
     """A Drape from arrays (e.g. a trajectory frame); solver statistics default to unknown."""
     n = np.shape(positions)[-2]
     return Drape(
-        positions=jnp.asarray(positions), faces=jnp.asarray(faces), uv=jnp.asarray(uv), fabric=fabric,
+        positions=to_device(positions), faces=to_device(faces), uv=to_device(uv), fabric=fabric,
         held=jnp.zeros(n, bool) if held is None else jnp.asarray(held),
         steps=jnp.asarray(stats.get("steps", 0)), residual=jnp.asarray(stats.get("residual", np.nan)),
         converged=jnp.asarray(stats.get("converged", False)),

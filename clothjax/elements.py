@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .compiled import to_device
 from .fabric import Fabric
 from .mesh import Cloth
 
@@ -144,9 +145,9 @@ class StretchShear(AbstractElements):
         p = cloth.grain_coordinates()[keep]
         rest = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], axis=-1)
         return cls(
-            index=jnp.asarray(cloth.faces[keep]),
-            rest_inverse=jnp.asarray(np.linalg.inv(rest)),
-            area=jnp.asarray(0.5 * np.abs(np.linalg.det(rest))),
+            index=to_device(cloth.faces[keep]),
+            rest_inverse=to_device(np.linalg.inv(rest)),
+            area=to_device(0.5 * np.abs(np.linalg.det(rest))),
         )
 
 
@@ -249,7 +250,7 @@ class Springs(AbstractSprings):
     damping: Float[Array, " E"]
 
     def __init__(self, index, rest, stiffness, damping=0.0):
-        self.index = jnp.asarray(index, dtype=jnp.int32).reshape(-1, 2)
+        self.index = to_device(index, dtype=jnp.int32).reshape(-1, 2)
         n = self.index.shape[0]
         self.rest = jnp.broadcast_to(jnp.asarray(rest, dtype=float), (n,))
         self.stiffness = jnp.broadcast_to(jnp.asarray(stiffness, dtype=float), (n,))
@@ -325,8 +326,8 @@ class OffsetSprings(AbstractSprings):
         per_slot = lambda a, fill: jnp.full(len(offsets) * n_particles, fill, dtype=float).at[slot].set(
             jnp.broadcast_to(jnp.asarray(a, dtype=float), (len(slot),))).reshape(len(offsets), n_particles)
         return cls(offsets=tuple(int(d) for d in offsets), rest=per_slot(rest, 1.0), stiffness=per_slot(stiffness, 0.0),
-                   damping=per_slot(damping, 0.0), index=jnp.asarray(index, dtype=jnp.int32),
-                   slot=jnp.asarray(slot, dtype=jnp.int32))
+                   damping=per_slot(damping, 0.0), index=to_device(index, dtype=jnp.int32),
+                   slot=to_device(slot, dtype=jnp.int32))
 
     def pairs(self) -> Springs:
         """The same springs as a list of pairs."""

@@ -29,7 +29,7 @@ from jax import lax
 from jaxtyping import Array, Float
 
 from . import mesh as meshing
-from .compiled import lru_jit
+from .compiled import lru_jit, to_device
 from .contact import SupportDisc
 from .drape import Drape
 from .elements import StretchShear
@@ -101,7 +101,7 @@ def _length(value, name: str) -> float:
 
 def _drape(scene: Scene, cloth: meshing.Cloth, fabric: Fabric, eq, kind: str, geometry: dict) -> Drape:
     return Drape(
-        positions=eq.positions, faces=jnp.asarray(cloth.faces), uv=jnp.asarray(cloth.uv), fabric=fabric,
+        positions=eq.positions, faces=to_device(cloth.faces), uv=to_device(cloth.uv), fabric=fabric,
         held=scene.held, steps=eq.steps, residual=eq.residual, converged=eq.converged,
         kind=kind, geometry=tuple(sorted(geometry.items())),
     )

@@ -20,6 +20,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .banded import BandedLayout, band_ordering
 from .bending import AbstractBending, Bending, StructuredBending
 from .collision import SelfCollision
+from .compiled import to_device
 from .contact import Collider, Contact
 from .creases import Creases
 from .elements import AbstractSprings, StretchShear
@@ -38,7 +39,7 @@ def _component_slots(layout: BandedLayout | SparseLayout, position_of: np.ndarra
     """(M, 3) storage slots of the entries (3p + c, 3q + c) of particle pairs (p, q) (M, 2)."""
     p = position_of[pairs]  # (M, 2); −1 for held particles
     dof = np.where(p[..., None] >= 0, 3 * p[..., None] + np.arange(3), -1)  # (M, 2, 3)
-    return jnp.asarray(layout.slots(dof[:, 0], dof[:, 1]))
+    return to_device(layout.slots(dof[:, 0], dof[:, 1]))
 
 
 def _element_pairs(index: np.ndarray) -> np.ndarray:
@@ -242,7 +243,7 @@ class Scene(eqx.Module):
             d = (3 * p[..., None] + np.arange(3)).reshape(p.shape[0], -1)
             return np.where(np.repeat(p, 3, axis=1) >= 0, d, -1)
 
-        slots = lambda index: jnp.asarray(layout.element_slots(dofs(index)))
+        slots = lambda index: to_device(layout.element_slots(dofs(index)))
         contact = Contact(colliders, contact_stiffness, contact_margin) if colliders else None
         if self_collision is not None:
             self_collision = SelfCollision.build(
@@ -258,9 +259,9 @@ class Scene(eqx.Module):
             net = springs.pairs()
             edges, edge_rest = np.asarray(net.index), np.asarray(net.rest)
         return cls(
-            positions=jnp.asarray(positions),
-            free=jnp.asarray(free, dtype=jnp.int32),
-            area=jnp.asarray(area),
+            positions=to_device(positions),
+            free=to_device(free, dtype=jnp.int32),
+            area=to_device(area),
             stretch_shear=stretch_shear,
             bending=bending,
             bending_preconditioner=bending_preconditioner,
@@ -268,17 +269,17 @@ class Scene(eqx.Module):
             creases=creases,
             contact=contact,
             self_collision=self_collision,
-            gravity=jnp.asarray(gravity, dtype=float).reshape(3),
-            edges=jnp.asarray(edges),
-            edge_rest=jnp.asarray(edge_rest),
-            is_free=jnp.asarray(~held),
+            gravity=to_device(gravity, dtype=float).reshape(3),
+            edges=to_device(edges),
+            edge_rest=to_device(edge_rest),
+            is_free=to_device(~held),
             layout=layout,
             stretch_shear_slots=None if stretch_shear is None else slots(stretch_shear.index),
             bending_slots=None if bending is None else _component_slots(layout, position_of, bending_pairs),
             springs_slots=None if springs is None else slots(springs.index),
             creases_slots=None if creases is None else slots(creases.index),
             contact_slots=None if contact is None and self_collision is None else slots(free[:, None]),
-            diagonal_slots=jnp.asarray(layout.diagonal_slots()),
+            diagonal_slots=to_device(layout.diagonal_slots()),
         )
 
     # ------------------------------------------------------------------ state helpers
