@@ -270,9 +270,9 @@ def heavy_elastica(gamma: Float[Array, ""], n: int = 48, continuation: int = 12,
         g = gamma * ((k + 1) / continuation) ** 2
         return lax.fori_loop(0, newton, lambda _, th: newton_step(th, g), theta)
 
-    theta = lax.fori_loop(0, continuation, stage, jnp.zeros(n, dtype=jnp.result_type(float)))
+    theta = lax.fori_loop(0, continuation, stage, np.zeros(n, dtype=jnp.result_type(float)))
     nodes = jnp.cumsum(ds * jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1), axis=0)
-    return jnp.concatenate([jnp.zeros((1, 2), nodes.dtype), nodes])
+    return jnp.concatenate([np.zeros((1, 2), nodes.dtype), nodes])
 
 
 def strip_rigidity(fabric: Fabric, grain_angle: float) -> Float[Array, ""]:
@@ -291,14 +291,22 @@ def strip_bending_length(fabric: Fabric, direction: str = "warp") -> Float[Array
 def cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: float, grain_angle: float) -> Array:
     """Start shape of the cantilever solve: every cross-section placed on the heavy
     elastica of the strip (`heavy_elastica`), so Newton only corrects the plate effects.
-    Starting flat, it would need several times more steps to rotate the strip down."""
+    Starting flat, it would need several times more steps to rotate the strip down.
+
+    One compiled program per mesh topology, with the length as data (run op by op, each
+    new mesh compiled a dozen small programs)."""
+    return _cantilever_start(cloth, fabric, np.asarray(length, dtype=float), float(grain_angle))
+
+
+@lru_jit
+def _cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: Array, grain_angle: float) -> Array:
     gamma = fabric.density * GRAVITY * length**3 / strip_rigidity(fabric, grain_angle)
     nodes = heavy_elastica(lax.stop_gradient(gamma)) * length
     u, v = cloth.uv[:, 0], cloth.uv[:, 1]
-    s = np.linspace(0.0, length, nodes.shape[0])
+    s = jnp.linspace(0.0, 1.0, nodes.shape[0]) * length
     x = jnp.where(u > 0, jnp.interp(u, s, nodes[:, 0]), u)
     z = jnp.where(u > 0, -jnp.interp(u, s, nodes[:, 1]), 0.0)
-    return jnp.stack([x, jnp.asarray(v), z], -1)
+    return jnp.stack([x, jnp.broadcast_to(v, x.shape), z], -1)
 
 
 def cantilever(fabric: Fabric, length: float = 0.15, width: float = 0.025, direction: str = "warp",
