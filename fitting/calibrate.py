@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -629,6 +630,43 @@ def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarr
     return out, n
 
 
+class _CompileAhead:
+    """Programs a fit will need later, compiled in a thread while it runs: the optimiser's
+    (`_minimize_bfgs`, needed once the variables are scaled), then those of the finer
+    meshes of the discretisation estimate (`Term.refined`: a new mesh topology, whose
+    solver, start shape and residuals compile for several seconds). XLA compiles on about
+    1.4 of this machine's 2 cores and tracing and the fit's own solves on one, so the
+    thread mostly uses time that would be idle (a cold first cantilever fit: ~2 s sooner).
+    `wait` before the finer meshes' programs are used (the work here is only compiling: a
+    failure leaves the real call to fail with its own message)."""
+
+    def __init__(self, problem: Problem, fabric: Fabric, refined: bool):
+        fine = [f for f in (t.refined() for t in problem.terms) if f is not None] if refined else []
+        # not a daemon: a process that ends while XLA compiles in this thread waits for it
+        self._thread = threading.Thread(target=self._run, args=(problem.size, fine, fabric))
+        self._thread.start()
+
+    @staticmethod
+    def _run(size, fine, fabric):
+        try:
+            # the optimiser compiled by running it for no iterations on a stand-in loss, with
+            # the argument types of `_bfgs`'s call (the same entry of jit's cache)
+            token = _EVALUATORS.add(lambda y: (np.asarray(0.0), np.zeros(size)))
+            try:
+                jax.block_until_ready(_minimize_bfgs(jnp.zeros(size), token, 0, 1.0))
+            finally:
+                _EVALUATORS.discard(token)
+            for term in fine:
+                drape = term.drape(fabric)
+                jax.block_until_ready(_term_residuals(term.shared()[0], drape))
+        except Exception:  # noqa: BLE001 (only a warm-up)
+            pass
+
+    def wait(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+
+
 def fit_joint(
     measurements: Sequence[tuple],
     *,
@@ -717,6 +755,7 @@ def fit_joint(
     problem = Problem(params, tuple(terms))
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)
+    ahead = _CompileAhead(problem, fabric, refined=discretisation and uncertainty)
     known = {} if scale is None else dict(scale)
     for name in known:
         if name not in free:
@@ -796,6 +835,7 @@ def fit_joint(
         settled = all(bool(jnp.all(d.converged)) for d in drapes) and np.all(np.isfinite(r))
         nothing = (np.full((problem.size,) * 2, np.nan), np.full(problem.size, np.nan),
                    np.full(problem.size, np.nan), 0)
+        ahead.wait()
         return x, r, drapes, settled, (_uncertainty(problem, x, r, fold_repeats, discretisation)
                                        if settled and uncertainty else nothing)
 
