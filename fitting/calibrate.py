@@ -153,9 +153,11 @@ class Problem(eqx.Module):
         A lab scene's drape is settled by `settle`'s own compiled solver, which every drape
         of its mesh shares (strips cut along warp and weft, other Cusick seeds); then the
         residuals and their implicit gradient come from a small compiled function per kind
-        of term (`_evaluate_term`), reused by every fit and by the uncertainty."""
+        of term (`_evaluate_term`), reused by every fit and by the uncertainty, whatever
+        its free parameters (it differentiates in all of `AXES`)."""
         x = np.asarray(x, dtype=float)
         fabric = self.params.fabric(jnp.asarray(x))
+        embedding, on_axes = self.params.embedding(), self.params.on_axes()
         r, grads, shapes = [], [], []
         for t in self.terms:
             drape = t.drape(fabric) if t.in_lab else None
@@ -163,8 +165,9 @@ class Problem(eqx.Module):
                 r_t, g_t, shape = np.full(t.size, np.nan), 0.0, drape.positions
             else:
                 term, setup = t.shared()
-                r_t, g_t, shape = _evaluate_term(self.params, term, x, None if drape is None else drape.positions,
-                                                 setup)
+                r_t, g_t, shape = _evaluate_term(on_axes, term, embedding @ x,
+                                                 None if drape is None else drape.positions, setup)
+                g_t = embedding.T @ np.asarray(g_t)
             r.append(np.asarray(r_t))
             grads.append(np.asarray(g_t))
             shapes.append(shape)

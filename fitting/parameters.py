@@ -23,6 +23,10 @@ from clothjax import Fabric
 FREE = ("density", "stretch", "stretch_warp", "stretch_weft", "shear", "bend", "bend_warp", "bend_weft")
 """Parameter names a fit can free."""
 
+AXES = ("density", "stretch_warp", "stretch_weft", "shear", "bend_warp", "bend_weft")
+"""A fabric's independent log-factors: any set of free names is a linear map onto these
+(`Parameters.embedding`)."""
+
 UNITS = {"density": "kg/m²", "stretch": "N/m", "shear": "N/m", "bend": "N·m"}
 
 LIMIT = float(np.log(1e3))
@@ -85,6 +89,20 @@ class Parameters(eqx.Module):
             shear=self.start.shear * f.get("shear", one), bend=grains("bend"),
         )
 
+    def embedding(self) -> np.ndarray:
+        """(len(AXES), p) matrix E with `self.fabric(x) == self.on_axes().fabric(E @ x)`: a
+        common `stretch` or `bend` factor moves both grains' axes."""
+        e = np.zeros((len(AXES), self.size))
+        for i, name in enumerate(self.names):
+            for axis in ((name + "_warp", name + "_weft") if name in ("stretch", "bend") else (name,)):
+                e[AXES.index(axis), i] = 1.0
+        return e
+
+    def on_axes(self) -> "Parameters":
+        """The same start fabric with every axis free (`AXES`): one compiled loss serves fits
+        of any free parameters (see `embedding`)."""
+        return Parameters(AXES, self.start)
+
     def values(self, fabric: Fabric) -> dict[str, np.ndarray]:
         """The free parameters of `fabric` in SI: scalars, or (warp, weft) pairs for a common
         `stretch` / `bend` factor."""
@@ -98,4 +116,4 @@ class Parameters(eqx.Module):
         return UNITS[_field(name)]
 
 
-__all__ = ["FREE", "LIMIT", "Parameters", "check_free"]
+__all__ = ["AXES", "FREE", "LIMIT", "Parameters", "check_free"]
