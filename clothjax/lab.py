@@ -278,7 +278,7 @@ def heavy_elastica(gamma: Float[Array, ""], n: int = 48, continuation: int = 12,
 def strip_rigidity(fabric: Fabric, grain_angle: float) -> Float[Array, ""]:
     """Bending rigidity of a strip whose length makes `grain_angle` (rad) with the warp,
     N·m (Huber's orthotropic plate: (√B_w cos²α + √B_f sin²α)²)."""
-    c2, s2 = math.cos(grain_angle) ** 2, math.sin(grain_angle) ** 2
+    c2, s2 = jnp.cos(grain_angle) ** 2, jnp.sin(grain_angle) ** 2
     return (jnp.sqrt(fabric.bend[..., 0]) * c2 + jnp.sqrt(fabric.bend[..., 1]) * s2) ** 2
 
 
@@ -293,13 +293,13 @@ def cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: float, grain_
     elastica of the strip (`heavy_elastica`), so Newton only corrects the plate effects.
     Starting flat, it would need several times more steps to rotate the strip down.
 
-    One compiled program per mesh topology, with the length as data (run op by op, each
+    One compiled program per mesh topology, with the length and grain as data (run op by op, each
     new mesh compiled a dozen small programs)."""
-    return _cantilever_start(cloth, fabric, np.asarray(length, dtype=float), float(grain_angle))
+    return _cantilever_start(cloth, fabric, np.asarray(length, dtype=float), np.asarray(grain_angle, dtype=float))
 
 
 @lru_jit
-def _cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: Array, grain_angle: float) -> Array:
+def _cantilever_start(cloth: meshing.Cloth, fabric: Fabric, length: Array, grain_angle: Array) -> Array:
     gamma = fabric.density * GRAVITY * length**3 / strip_rigidity(fabric, grain_angle)
     nodes = heavy_elastica(lax.stop_gradient(gamma)) * length
     u, v = cloth.uv[:, 0], cloth.uv[:, 1]
@@ -495,7 +495,7 @@ def pull_scene(length: float = 0.20, width: float = 0.05, direction: str = "warp
                                   bending="structured" if mesh == "grid" else "consistent")
 
 
-def _moving_clamp(cloth: meshing.Cloth, length: float) -> np.ndarray:
+def _moving_clamp(cloth: meshing.Cloth, length: float) -> Array:
     return cloth.uv[:, 0] >= length * (1 - 1e-9)
 
 
@@ -511,9 +511,16 @@ def clamp_force(scene: Scene, fabric: Fabric, positions: Float[Array, "N 3"], cl
 
 def _pull(kind: str, fabric: Fabric, length: float, width: float, direction: str, extension, resolution,
           mesh: str, mesh_seed: int, start, gravity: bool, rtol: float, max_steps: int, throw: bool,
-          progress) -> Drape:
+          progress, setup=None) -> Drape:
     """Shared body of `tensile` and `bias_extension`."""
-    cloth, scene = pull_scene(length, width, direction, resolution, mesh, int(mesh_seed))
+    geometry = {"length": float(length), "width": float(width)}
+    if setup is None:
+        cloth, scene = pull_scene(length, width, direction, resolution, mesh, int(mesh_seed))
+        geometry["grain_angle"] = PULL_GRAINS[direction]
+    elif start is None:
+        raise ValueError(f"a {kind} test from a given setup needs a start shape")
+    else:
+        cloth, scene = setup  # of `length` and `width`, its grain as data
     extensions, scalar = _extensions(extension, float(length))
     if start is not None:
         start = jnp.asarray(start, dtype=scene.positions.dtype)
@@ -526,7 +533,6 @@ def _pull(kind: str, fabric: Fabric, length: float, width: float, direction: str
     rest = scene.positions
     if gravity:
         scene = eqx.tree_at(lambda s: s.gravity, scene, jnp.array([0.0, 0.0, -GRAVITY]))
-    geometry = {"length": float(length), "width": float(width), "grain_angle": PULL_GRAINS[direction]}
     drapes, previous, done = [], rest, 0.0
     for k, d in enumerate(extensions):
         along = jnp.zeros(3).at[0].set(d)
@@ -551,7 +557,7 @@ def _pull(kind: str, fabric: Fabric, length: float, width: float, direction: str
 def tensile(fabric: Fabric, length: float = 0.20, width: float = 0.05, direction: str = "warp",
             extension=0.002, resolution: float | None = None, *, mesh: str = "grid", mesh_seed: int = 0,
             start: Array | None = None, gravity: bool = False, rtol: float = 1e-9, max_steps: int = 200,
-            throw: bool = True, progress=None) -> Drape:
+            throw: bool = True, progress=None, setup: tuple[meshing.Cloth, Scene] | None = None) -> Drape:
     """The strip tensile test (ISO 13934-1; KES-FB1 at low load): a flat strip held by two
     clamps `length` apart, one displaced by `extension` along the strip, settled.
 
@@ -567,6 +573,10 @@ def tensile(fabric: Fabric, length: float = 0.20, width: float = 0.05, direction
         start: optional start shape(s) on this mesh: (N, 3), or (K, N, 3) for K extensions.
         gravity: False (default: the test lies in the clamps' plane) or True (−z).
         rtol, max_steps, throw, progress: passed to `settle`.
+        setup: the specimen's (cloth, scene) from `pull_scene` for this length and width,
+            given as data instead of `direction`, `resolution` and `mesh`: a compiled
+            function that takes it as an argument serves the warp and weft tests with one
+            program. `start` is then required, and the drape's `geometry` has no grain.
 
     Returns:
         a `Drape` (kind "tensile") with `extension` (m) and `force` (N), the pull on the
@@ -574,13 +584,13 @@ def tensile(fabric: Fabric, length: float = 0.20, width: float = 0.05, direction
         drapes (leading axis K, `Drape.unbatch`).
     """
     return _pull("tensile", fabric, length, width, direction, extension, resolution, mesh, mesh_seed, start,
-                 gravity, rtol, max_steps, throw, progress)
+                 gravity, rtol, max_steps, throw, progress, setup)
 
 
 def bias_extension(fabric: Fabric, length: float = 0.30, width: float = 0.10, extension=0.03,
                    resolution: float | None = None, *, mesh: str = "grid", mesh_seed: int = 0,
                    start: Array | None = None, gravity: bool = False, rtol: float = 1e-9, max_steps: int = 200,
-                   throw: bool = True, progress=None) -> Drape:
+                   throw: bool = True, progress=None, setup: tuple[meshing.Cloth, Scene] | None = None) -> Drape:
     """The bias-extension test of in-plane shear: a rectangular specimen, length at least
     twice its width, with its threads at ±45° to its length, held by two clamps `length`
     apart and pulled by `extension`. It deforms in three zones; the central one, whose
@@ -593,7 +603,7 @@ def bias_extension(fabric: Fabric, length: float = 0.30, width: float = 0.10, ex
     """
     length, width = check_bias_specimen(length, width)
     return _pull("bias", fabric, length, width, "bias", extension, resolution, mesh, mesh_seed, start,
-                 gravity, rtol, max_steps, throw, progress)
+                 gravity, rtol, max_steps, throw, progress, setup)
 
 
 def check_bias_specimen(length: float, width: float) -> tuple[float, float]:

@@ -44,7 +44,7 @@ from clothjax.compiled import lru_jit
 from clothjax.hostcall import Callbacks, HostFunction
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
-from .parameters import LIMIT, Parameters, check_free
+from .parameters import AXES, LIMIT, Parameters, check_free
 from .terms import Term, make_terms, mesh_chosen, refold, reseeded, run_scene
 
 UNIDENTIFIABLE = 0.5
@@ -212,10 +212,13 @@ def _term_evaluation(params: Parameters, term: Term, x, settled, setup=None):
 
 _evaluate_term = lru_jit(_term_evaluation)
 
-_term_residuals = lru_jit(lambda term, drape: term.residuals(drape))
-"""`Term.residuals` compiled: for a term given as `Term.shared` gives it (one program per
-mesh topology), where the residuals of a new mesh are wanted without their gradient (run
-op by op, a scan's point-to-surface distances on a new mesh took ~1 s)."""
+@lru_jit
+def _term_residuals(params: Parameters, term: Term, x, settled, setup=None):
+    """The residuals of `_term_evaluation` without their gradient (M_t,): one compiled
+    program per kind of term and mesh topology, the drape's geometry data as there (run
+    op by op, a scan's point-to-surface distances on a new mesh took ~1 s)."""
+    drape = eqx.tree_at(lambda d: d.converged, term.drape(params.fabric(x), settled, setup), jnp.asarray(True))
+    return term.residuals(drape)
 
 
 def _follow(problem: Problem, shapes) -> Problem:
@@ -314,21 +317,34 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
     # compile twice, 3–15 s each
     outside = jax.config.jax_default_device
 
-    def host(y):
+    p = problem.size
+
+    def host(padded):
+        y = np.asarray(padded)[:p]
         problem = current[0]
         with jax.default_device(outside):
             _, value, grad, shapes = problem.evaluate(problem.bounded(jnp.asarray(y)))
-        on_evaluation(np.asarray(y), value)
+        on_evaluation(y, value)
         if value < min(current[1] - follow_gain, 1e12):
             current[:] = [_follow(problem, shapes), value]
-        return np.asarray(value), grad * problem.bounded_slope(y)
+        return np.asarray(value), _padded(grad * problem.bounded_slope(y))
 
     token = _EVALUATORS.add(host)
     try:
-        res = jax.block_until_ready(_minimize_bfgs(jnp.asarray(y0), token, maxiter, gtol))
+        res = jax.block_until_ready(_minimize_bfgs(jnp.asarray(_padded(y0)), token, maxiter, gtol))
     finally:
         _EVALUATORS.discard(token)
+    res = res._replace(x=res.x[:p], jac=res.jac[:p], hess_inv=res.hess_inv[:p, :p])
     return res, current[0]
+
+
+def _padded(v) -> np.ndarray:
+    """v (p,) padded with zeros to `len(AXES)`, the most parameters a fit can free: the
+    optimiser runs on that many variables whatever the fit, with a zero gradient (hence
+    zero steps, and its own trajectory in the others) in the padding, so one compiled
+    optimiser serves every fit (one per size took ~1.5 s each on a cold cache)."""
+    v = np.asarray(v, dtype=float)
+    return np.concatenate([v, np.zeros(len(AXES) - v.shape[0])])
 
 
 # ------------------------------------------------------------------------------ bookkeeping
@@ -560,6 +576,7 @@ def _discretisation_error(problem: Problem, x: np.ndarray, hessian: np.ndarray,
     the limit of fine meshes); NaN in directions H does not constrain."""
     P = problem.size
     change, n = np.zeros(P), 0
+    embedding, on_axes = problem.params.embedding(), problem.params.on_axes()
     half_squares = lambda r: 0.5 * np.sum(np.where(np.isfinite(r), r, 0.0) ** 2)
     for term, rows in zip(problem.terms, problem.term_rows()):
         fine = term.refined()
@@ -570,15 +587,17 @@ def _discretisation_error(problem: Problem, x: np.ndarray, hessian: np.ndarray,
         # a parameter the term hardly responds to (a strip's stretch) moves its gradient by
         # as little on the finer mesh
         responds = sensitivity > 1e-3 * max(sensitivity.max(initial=0.0), 1e-300)
-        term_change, shared = np.zeros(P), fine.shared()[0]
+        term_change, (shared, setup) = np.zeros(P), fine.shared()
         for i in np.flatnonzero(responds):
             halves = []
             for sign in (1.0, -1.0):
-                drape = fine.drape(problem.params.fabric(jnp.asarray(x + sign * FD_STEP * np.eye(P)[i])))
+                xi = x + sign * FD_STEP * np.eye(P)[i]
+                drape = fine.drape(problem.params.fabric(jnp.asarray(xi)))
                 n += 1
                 if not bool(jnp.all(drape.converged)):
                     break
-                halves.append(half_squares(np.asarray(_term_residuals(shared, drape))))
+                r = _term_residuals(on_axes, shared, embedding @ xi, drape.positions, setup)
+                halves.append(half_squares(np.asarray(r)))
             if len(halves) < 2:
                 warnings.warn(f"the refined {term.scene} drape did not settle: its discretisation error is not "
                               "estimated", stacklevel=4)
@@ -643,25 +662,28 @@ class _CompileAhead:
     `wait` before the finer meshes' programs are used (the work here is only compiling: a
     failure leaves the real call to fail with its own message)."""
 
-    def __init__(self, problem: Problem, fabric: Fabric, refined: bool):
+    def __init__(self, problem: Problem, refined: bool):
         fine = [f for f in (t.refined() for t in problem.terms) if f is not None] if refined else []
         # not a daemon: a process that ends while XLA compiles in this thread waits for it
-        self._thread = threading.Thread(target=self._run, args=(problem.size, fine, fabric))
+        self._thread = threading.Thread(target=self._run, args=(problem.params, fine))
         self._thread.start()
 
     @staticmethod
-    def _run(size, fine, fabric):
+    def _run(params, fine):
+        size, x = params.size, np.zeros(params.size)
         try:
             # the optimiser compiled by running it for no iterations on a stand-in loss, with
             # the argument types of `_bfgs`'s call (the same entry of jit's cache)
-            token = _EVALUATORS.add(lambda y: (np.asarray(0.0), np.zeros(size)))
+            token = _EVALUATORS.add(lambda y: (np.asarray(0.0), _padded(np.zeros(size))))
             try:
-                jax.block_until_ready(_minimize_bfgs(jnp.zeros(size), token, 0, 1.0))
+                jax.block_until_ready(_minimize_bfgs(jnp.asarray(_padded(np.zeros(size))), token, 0, 1.0))
             finally:
                 _EVALUATORS.discard(token)
             for term in fine:
-                drape = term.drape(fabric)
-                jax.block_until_ready(_term_residuals(term.shared()[0], drape))
+                drape = term.drape(params.fabric(jnp.asarray(x)))
+                shared, setup = term.shared()
+                jax.block_until_ready(_term_residuals(params.on_axes(), shared, params.embedding() @ x,
+                                                      drape.positions, setup))
         except Exception:  # noqa: BLE001 (only a warm-up)
             pass
 
@@ -758,7 +780,7 @@ def fit_joint(
     problem = Problem(params, tuple(terms))
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)
-    ahead = _CompileAhead(problem, fabric, refined=discretisation and uncertainty)
+    ahead = _CompileAhead(problem, refined=discretisation and uncertainty)
     known = {} if scale is None else dict(scale)
     for name in known:
         if name not in free:

@@ -87,7 +87,7 @@ def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, 
     `start`: for a lab scene, a start shape to continue from (see `lab.cusick`); with
     `solved`, the equilibrium itself, settled earlier: the drape is then only checked
     there, which gives its implicit gradient without the solver (`settle`'s max_steps=0).
-    `setup`: a cantilever's (cloth, scene) as data (see `Term.shared`)."""
+    `setup`: a cantilever's or tensile test's (cloth, scene) as data (see `Term.shared`)."""
     kw = dict(kwargs)
     if solved:
         kw["max_steps"] = 0
@@ -96,7 +96,7 @@ def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, 
     if scene == "cusick":
         return lab.cusick(fabric, throw=False, start=start, **kw)
     if scene == "tensile":
-        return lab.tensile(fabric, throw=False, start=start, **kw)
+        return lab.tensile(fabric, throw=False, start=start, setup=setup, **kw)
     if scene == "bias":
         return lab.bias_extension(fabric, throw=False, start=start, **kw)
     if scene == "kes":
@@ -196,7 +196,15 @@ class Term(eqx.Module):
         A cantilever's mesh and scene (`lab.cantilever_scene`) become data (`setup`), and
         the term keeps as static arguments only what shapes the program (mesh kind,
         element counts), so strips of every length, width and grain with the same element
-        counts share one compiled gradient. Other scenes: (self, None)."""
+        counts share one compiled gradient. A tensile test's mesh and scene for its grain
+        (`lab.pull_scene`) become data likewise, so that the warp and weft tests of one
+        specimen size share theirs. Other scenes: (self, None)."""
+        if self.scene == "tensile":
+            kw = dict(self.kwargs)
+            direction = kw.pop("direction", "warp")
+            setup = lab.pull_scene(kw.get("length", 0.20), kw.get("width", 0.05), direction, kw.get("resolution"),
+                                   kw.get("mesh", "grid"), int(kw.get("mesh_seed", 0)))
+            return dataclasses.replace(self, kwargs=tuple(sorted(kw.items()))), setup
         if self.scene != "cantilever":
             return self, None
         kw = dict(self.kwargs)
