@@ -516,11 +516,12 @@ def _pull(kind: str, fabric: Fabric, length: float, width: float, direction: str
     geometry = {"length": float(length), "width": float(width)}
     if setup is None:
         cloth, scene = pull_scene(length, width, direction, resolution, mesh, int(mesh_seed))
-        geometry["grain_angle"] = PULL_GRAINS[direction]
     elif start is None:
         raise ValueError(f"a {kind} test from a given setup needs a start shape")
     else:
         cloth, scene = setup  # of `length` and `width`, its grain as data
+    if setup is None or kind == "bias":  # (the bias test's grain is fixed)
+        geometry["grain_angle"] = PULL_GRAINS[direction]
     extensions, scalar = _extensions(extension, float(length))
     if start is not None:
         start = jnp.asarray(start, dtype=scene.positions.dtype)

@@ -79,7 +79,8 @@ def _force_tolerance(scene: Scene, fabric: Fabric, rtol: float) -> Float[Array, 
     return jnp.maximum(rtol * m * jnp.where(g > 0, g, 1.0), floor)
 
 
-def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcing: float = 1e-2) -> Array:
+def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int,
+         forcing: float = 1e-2) -> tuple[Array, Array]:
     """Preconditioned conjugate gradients for A x = b (Steihaug's truncated CG): from x = 0,
     at most `max_steps` iterations, stopping at ‖r‖ ≤ forcing ‖b‖ or when a search
     direction has negative curvature. Then the last iterate is returned, or — at the

@@ -214,9 +214,10 @@ _evaluate_term = lru_jit(_term_evaluation)
 
 @lru_jit
 def _term_residuals(params: Parameters, term: Term, x, settled, setup=None):
-    """The residuals of `_term_evaluation` without their gradient (M_t,): one compiled
-    program per kind of term and mesh topology, the drape's geometry data as there (run
-    op by op, a scan's point-to-surface distances on a new mesh took ~1 s)."""
+    """The residuals of `_term_evaluation` without their gradient (M_t,), from the same
+    arguments: one compiled program per kind of term and mesh topology, whatever the
+    specimen's size and grain (run op by op, a scan's point-to-surface distances on a new
+    mesh took ~1 s)."""
     drape = eqx.tree_at(lambda d: d.converged, term.drape(params.fabric(x), settled, setup), jnp.asarray(True))
     return term.residuals(drape)
 
@@ -688,8 +689,7 @@ class _CompileAhead:
             pass
 
     def wait(self) -> None:
-        if self._thread is not None:
-            self._thread.join()
+        self._thread.join()
 
 
 def fit_joint(
