@@ -16,11 +16,11 @@ Gradients come from `jax.grad` through `clothjax.settle`; the optimiser is `jax.
 
 from .examples import example_fabric, example_measurements
 from .calibrate import FitInterrupted, FitResult, IdentifiabilityWarning, fit, fit_joint, read_checkpoint
-from .parameters import FREE, Parameters
+from .parameters import AXES, FREE, Parameters
 from .targets import (KES, BendingLength, DrapeCoefficient, ForceExtension, PointCloud, ShadowContour, ShearAngles,
                       check_units, load_target, read_readings)
 
 __all__ = [
-    "BendingLength", "DrapeCoefficient", "KES", "FREE", "FitInterrupted", "ForceExtension", "ShearAngles", "read_readings", "FitResult", "IdentifiabilityWarning", "Parameters", "PointCloud", "ShadowContour",
+    "AXES", "BendingLength", "DrapeCoefficient", "KES", "FREE", "FitInterrupted", "ForceExtension", "ShearAngles", "read_readings", "FitResult", "IdentifiabilityWarning", "Parameters", "PointCloud", "ShadowContour",
     "check_units", "example_fabric", "example_measurements", "fit", "fit_joint", "load_target", "read_checkpoint",
 ]
