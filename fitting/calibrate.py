@@ -191,6 +191,17 @@ class Problem(eqx.Module):
         return jnp.asarray(r * np.arctanh(np.clip((np.asarray(x) - c) / r, -0.999, 0.999)) / np.asarray(self.scale))
 
 
+def _residuals_at(params: Parameters, term: Term, x, settled, setup=None) -> tuple[Array, Drape]:
+    """One term's residuals (M_t,) at log-factors x (p,) and its drape, from the arguments
+    of `_term_evaluation`."""
+    drape = term.drape(params.fabric(x), settled, setup)
+    if settled is not None:
+        # the solve judged convergence; a second test in another program could differ
+        # in the last bit of a residual right at the tolerance
+        drape = eqx.tree_at(lambda d: d.converged, drape, jnp.asarray(True))
+    return term.residuals(drape), drape
+
+
 def _term_evaluation(params: Parameters, term: Term, x, settled, setup=None):
     """One term at log-factors x (p,): its residuals (M_t,) (NaN where its drape did not
     settle), the gradient of ½ Σ r² in x (p,), and the settled shape (N, 3). `settled`:
@@ -198,12 +209,7 @@ def _term_evaluation(params: Parameters, term: Term, x, settled, setup=None):
     solve here. `term`, `setup`: from `Term.shared`."""
 
     def half_squares(x):
-        drape = term.drape(params.fabric(x), settled, setup)
-        if settled is not None:
-            # the solve judged convergence; a second test in another program could differ
-            # in the last bit of a residual right at the tolerance
-            drape = eqx.tree_at(lambda d: d.converged, drape, jnp.asarray(True))
-        r = term.residuals(drape)
+        r, drape = _residuals_at(params, term, x, settled, setup)
         return 0.5 * jnp.sum(jnp.where(jnp.isfinite(r), r, 0.0) ** 2), (r, drape.positions)
 
     (_, (r, shape)), grad = jax.value_and_grad(half_squares, has_aux=True)(x)
@@ -212,14 +218,14 @@ def _term_evaluation(params: Parameters, term: Term, x, settled, setup=None):
 
 _evaluate_term = lru_jit(_term_evaluation)
 
+
 @lru_jit
-def _term_residuals(params: Parameters, term: Term, x, settled, setup=None):
+def _term_residuals(params: Parameters, term: Term, x, settled, setup=None) -> Array:
     """The residuals of `_term_evaluation` without their gradient (M_t,), from the same
     arguments: one compiled program per kind of term and mesh topology, whatever the
     specimen's size and grain (run op by op, a scan's point-to-surface distances on a new
     mesh took ~1 s)."""
-    drape = eqx.tree_at(lambda d: d.converged, term.drape(params.fabric(x), settled, setup), jnp.asarray(True))
-    return term.residuals(drape)
+    return _residuals_at(params, term, x, settled, setup)[0]
 
 
 def _follow(problem: Problem, shapes) -> Problem:
@@ -671,13 +677,13 @@ class _CompileAhead:
 
     @staticmethod
     def _run(params, fine):
-        size, x = params.size, np.zeros(params.size)
+        x, padded = np.zeros(params.size), np.zeros(len(AXES))
         try:
             # the optimiser compiled by running it for no iterations on a stand-in loss, with
             # the argument types of `_bfgs`'s call (the same entry of jit's cache)
-            token = _EVALUATORS.add(lambda y: (np.asarray(0.0), _padded(np.zeros(size))))
+            token = _EVALUATORS.add(lambda y: (np.asarray(0.0), padded))
             try:
-                jax.block_until_ready(_minimize_bfgs(jnp.asarray(_padded(np.zeros(size))), token, 0, 1.0))
+                jax.block_until_ready(_minimize_bfgs(jnp.asarray(padded), token, 0, 1.0))
             finally:
                 _EVALUATORS.discard(token)
             for term in fine:
