@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
@@ -43,13 +44,15 @@ class LRUJit:
     """`eqx.filter_jit(fn)` that keeps the compiled programs of the `maxsize` most recently
     used argument structures. Array leaves (jax and NumPy) are traced, every other leaf is
     static, as with `eqx.filter_jit`; calls, `jax.grad`, `jax.vmap` and nesting under
-    other jitted functions work the same."""
+    other jitted functions work the same. Threads may call it at once: a program is
+    compiled once, by the first call of its structure, while the others wait for it."""
 
     def __init__(self, fn: Callable, maxsize: int = MAX_PROGRAMS):
         if maxsize < 1:
             raise ValueError(f"maxsize must be at least 1, got {maxsize}")
         self.fn, self.maxsize = fn, int(maxsize)
         self._programs: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
         functools.update_wrapper(self, fn)
 
     def _compile(self, static) -> Callable:
@@ -64,8 +67,18 @@ class LRUJit:
             return out
 
         jitted = jax.jit(run)
+        # jit does not serialise compiles: two threads calling a new program at once would
+        # both trace and compile it
+        first = threading.Lock()
+        compiled = []
 
         def call(dynamic):
+            if not compiled:
+                with first:
+                    if not compiled:
+                        out = jitted(dynamic)
+                        compiled.append(True)
+                        return eqx.combine(out, outputs["static"])
             out = jitted(dynamic)
             return eqx.combine(out, outputs["static"])
 
@@ -74,13 +87,14 @@ class LRUJit:
     def __call__(self, *args, **kwargs):
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
         key = _structure(args, kwargs)
-        program = self._programs.get(key)
-        if program is None:
-            program = self._programs[key] = self._compile(static)
-            while len(self._programs) > self.maxsize:
-                self._programs.popitem(last=False)
-        else:
-            self._programs.move_to_end(key)
+        with self._lock:
+            program = self._programs.get(key)
+            if program is None:
+                program = self._programs[key] = self._compile(static)
+                while len(self._programs) > self.maxsize:
+                    self._programs.popitem(last=False)
+            else:
+                self._programs.move_to_end(key)
         return program(dynamic)
 
     @property

@@ -101,7 +101,9 @@ def fit_row(folder: str, **row) -> dict:
 
     args = parse_row(row, Path(folder))
     measurements, fabric = fit_request(args)
-    result = fit_joint(measurements, fabric=fabric, free=args.free, starts=args.starts, maxiter=args.maxiter)
+    # the engine runs a fit per core already
+    result = fit_joint(measurements, fabric=fabric, free=args.free, starts=args.starts, maxiter=args.maxiter,
+                       threads=sweep.tasks.worker_threads())
     values = fabric_attributes(result.fabric)
     stderr = _stderr_per_grain(result)
     out = {}

@@ -45,6 +45,7 @@ from clothjax.hostcall import Callbacks, HostFunction
 from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attributes
 
 from .parameters import AXES, LIMIT, Parameters, check_free
+from .threads import default_threads, each
 from .terms import Term, make_terms, mesh_chosen, refold, reseeded, run_scene
 
 UNIDENTIFIABLE = 0.5
@@ -102,27 +103,34 @@ class Problem(eqx.Module):
     `RESTART_RADIUS` of where they begin (`around`). `scale` (p,) makes the loss's
     curvature about one in every y (`variable_scale`): BFGS starts from the identity
     Hessian, and parameters that the data fix to 0.3 % and to 10 % would otherwise take it
-    tens of evaluations to tell apart."""
+    tens of evaluations to tell apart. `threads`: drapes solved at once (`each`)."""
 
     params: Parameters
     terms: tuple[Term, ...]
     center: Float[Array, " p"]
     radius: Float[Array, ""]
     scale: Float[Array, " p"]
+    threads: int = eqx.field(static=True)
 
-    def __init__(self, params: Parameters, terms: tuple[Term, ...], center=None, radius=LIMIT, scale=None):
+    def __init__(self, params: Parameters, terms: tuple[Term, ...], center=None, radius=LIMIT, scale=None,
+                 threads: int = 1):
         self.params, self.terms = params, tuple(terms)
         self.center = jnp.zeros(params.size) if center is None else jnp.asarray(center, dtype=float)
         self.radius = jnp.asarray(radius, dtype=float)
         self.scale = jnp.ones(params.size) if scale is None else jnp.asarray(scale, dtype=float)
+        self.threads = int(threads)
 
     def around(self, x, radius: float) -> "Problem":
         """The same problem searched within `radius` (log-factor) of x."""
-        return Problem(self.params, self.terms, x, radius, self.scale)
+        return Problem(self.params, self.terms, x, radius, self.scale, self.threads)
 
     def rescaled(self, scale) -> "Problem":
         """The same problem with the optimiser's variables scaled by `scale` (p,)."""
-        return Problem(self.params, self.terms, self.center, self.radius, scale)
+        return Problem(self.params, self.terms, self.center, self.radius, scale, self.threads)
+
+    def with_threads(self, threads: int) -> "Problem":
+        """The same problem solving `threads` drapes at once."""
+        return Problem(self.params, self.terms, self.center, self.radius, self.scale, threads)
 
     @property
     def n_residuals(self) -> int:
@@ -139,7 +147,7 @@ class Problem(eqx.Module):
 
     def drapes(self, x) -> tuple[Drape, ...]:
         fabric = self.params.fabric(x)
-        return tuple(t.drape(fabric) for t in self.terms)
+        return tuple(each(lambda t: t.drape(fabric), self.terms, self.threads))
 
     def residuals(self, x, drapes=None):
         """All residuals, concatenated (M,); NaN where a drape did not settle."""
@@ -158,19 +166,17 @@ class Problem(eqx.Module):
         x = np.asarray(x, dtype=float)
         fabric = self.params.fabric(jnp.asarray(x))
         embedding, on_axes = self.params.embedding(), self.params.on_axes()
-        r, grads, shapes = [], [], []
-        for t in self.terms:
+
+        def one(t: Term):
             drape = t.drape(fabric) if t.in_lab else None
             if drape is not None and not bool(jnp.all(drape.converged)):
-                r_t, g_t, shape = np.full(t.size, np.nan), 0.0, drape.positions
-            else:
-                term, setup = t.shared()
-                r_t, g_t, shape = _evaluate_term(on_axes, term, embedding @ x,
-                                                 None if drape is None else drape.positions, setup)
-                g_t = embedding.T @ np.asarray(g_t)
-            r.append(np.asarray(r_t))
-            grads.append(np.asarray(g_t))
-            shapes.append(shape)
+                return np.full(t.size, np.nan), np.zeros(self.size), drape.positions
+            term, setup = t.shared()
+            r_t, g_t, shape = _evaluate_term(on_axes, term, embedding @ x,
+                                             None if drape is None else drape.positions, setup)
+            return np.asarray(r_t), embedding.T @ np.asarray(g_t), shape
+
+        r, grads, shapes = zip(*each(one, self.terms, self.threads))
         r, shapes = np.concatenate(r), tuple(shapes)
         if not np.all(np.isfinite(r)):
             # a drape that did not settle is a failed step for the line search, not a NaN
@@ -514,9 +520,10 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: i
     P = problem.size
     steps = np.eye(P) * FD_STEP
     xs = np.concatenate([x + steps, x - steps])
-    # one drape at a time, by the fit's own compiled functions (a vmapped batch would be
-    # a new compile, and no faster: the banded factorisations run one after the other)
-    evaluations = [problem.evaluate(xi) for xi in xs]
+    # by the fit's own compiled functions, `problem.threads` points at once, each point's
+    # terms one after another (a vmapped batch would be a new compile, and no faster: the
+    # factorisations run one after the other)
+    evaluations = each(problem.with_threads(1).evaluate, xs, problem.threads)
     rs = np.stack([e[0] for e in evaluations])
     J = (rs[:P] - rs[P:]).T / (2 * FD_STEP)  # (M, P)
     # the Hessian of ½ Σ r² from differences of its exact gradient: smooth even where the
@@ -644,9 +651,10 @@ def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarr
         if term.start is None:
             continue
         steps = [np.zeros(P)]
-        for k in range(1, repeats + 1):
-            # seeds far from the ones the noise estimate and the measurement used
-            drape = run_scene(term.scene, fabric, reseeded(term.kwargs, 1000 + k))
+        # seeds far from the ones the noise estimate and the measurement used
+        repeated = each(lambda k: run_scene(term.scene, fabric, reseeded(term.kwargs, 1000 + k)),
+                        range(1, repeats + 1), problem.threads)
+        for drape in repeated:
             n += 1
             rk = np.asarray(term.residuals(drape))
             if not np.all(np.isfinite(rk)):
@@ -698,6 +706,41 @@ class _CompileAhead:
         self._thread.join()
 
 
+class CompileAhead:
+    """The programs a later fit of `measurements` will need, compiled in a thread now, while
+    an earlier fit runs (`examples.fit_five`: the strips' and the Cusick test's while the
+    membrane is fitted). The terms are made at `fabric` and evaluated once, which compiles
+    their solvers and loss programs (shared with the later fit: compiled programs are the
+    same for every fabric, see `Problem.evaluate`); the results are dropped. A program
+    that the fit needs while it is still compiling here is waited for, not compiled twice
+    (`clothjax.compiled.LRUJit`). Once `should_stop()` is true, nothing more is started.
+    `wait` before the process may end."""
+
+    def __init__(self, measurements: Sequence[tuple], fabric: Fabric, noise: float = 5e-4,
+                 should_stop: Callable[[], bool] | None = None):
+        # not a daemon: a process that ends while XLA compiles in this thread waits for it
+        self._thread = threading.Thread(target=self._run, args=(list(measurements), fabric, noise,
+                                                                should_stop or (lambda: False)),
+                                        name="clothjax-compile-ahead")
+        self._thread.start()
+
+    @staticmethod
+    def _run(measurements, fabric, noise, should_stop):
+        params = Parameters(("bend",), fabric)
+        for scene, target, kwargs in measurements:
+            if should_stop():
+                return
+            try:
+                # without the repeats that measure a Cusick test's spread: the same programs
+                terms = make_terms(scene, target, kwargs, fabric, noise, fold_seeds=0)
+                Problem(params, terms).evaluate(np.zeros(params.size))
+            except Exception:  # noqa: BLE001 (only a warm-up: the fit meets any error itself)
+                pass
+
+    def wait(self) -> None:
+        self._thread.join()
+
+
 def fit_joint(
     measurements: Sequence[tuple],
     *,
@@ -715,6 +758,7 @@ def fit_joint(
     fold_repeats: int = FOLD_REPEATS,
     scale: dict | None = None,
     discretisation: bool = True,
+    threads: int | None = None,
 ) -> FitResult:
     """Fit one fabric to several measurements at once.
 
@@ -755,6 +799,9 @@ def fit_joint(
             `relative_stderr()` of earlier fits of the same fabric): they scale the
             optimiser's variables (`variable_scale`). Parameters not named are scaled by
             one-sided differences at the start (one evaluation of every term each).
+        threads: drapes solved at once (the terms of an evaluation, the uncertainty's
+            points, the repeats of a Cusick test); default the cores this process may use
+            (`default_threads`). The result does not depend on it.
     """
     t0 = time.perf_counter()
     free = check_free(free)
@@ -762,6 +809,9 @@ def fit_joint(
         raise ValueError(f"fabric must be a clothjax.Fabric, got {type(fabric).__name__}")
     if not isinstance(starts, int) or starts < 1:
         raise ValueError(f"starts must be a positive integer, got {starts!r}")
+    threads = default_threads() if threads is None else threads
+    if not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
     checkpoint = None if checkpoint is None else Path(checkpoint)
     history = []
     if resume:
@@ -779,11 +829,11 @@ def fit_joint(
         if not (isinstance(m, (tuple, list)) and len(m) in (2, 3)):
             raise ValueError("each measurement must be a (scene, target, kwargs) triple")
         scene, target, kwargs = (*m, {}) if len(m) == 2 else m
-        made = make_terms(scene, target, kwargs, fabric, noise)
+        made = make_terms(scene, target, kwargs, fabric, noise, threads)
         terms.extend(made)
         # a mesh the user chose is kept (its discretisation error is still estimated)
         mesh_given.extend([mesh_chosen(kwargs)] * len(made))
-    problem = Problem(params, tuple(terms))
+    problem = Problem(params, tuple(terms), threads=threads)
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)
     ahead = _CompileAhead(problem, refined=discretisation and uncertainty)
@@ -853,7 +903,8 @@ def fit_joint(
         if np.max(np.abs(x - formed_at)) <= FOLD_MOVE:
             break
         fitted_now = params.fabric(jnp.asarray(x))
-        refolded = Problem(params, tuple(refold(t, fitted_now) for t in best[1].terms), scale=best[1].scale)
+        refolded = Problem(params, tuple(refold(t, fitted_now) for t in best[1].terms), scale=best[1].scale,
+                           threads=threads)
         best, formed_at = optimise(refolded.around(x, FOLD_RADIUS), x), x
     def at_optimum(best, problem):
         """x, residuals, drapes, whether all settled, and the uncertainty (cov, sd, mesh
@@ -880,7 +931,8 @@ def fit_joint(
         refinable = any(a is not b for a, b in zip(terms, problem.terms))
         if not (refinable and settled and np.max(np.abs(np.nan_to_num(err_x))) > DISCRETISATION_TOLERANCE):
             break
-        best, problem = optimise(Problem(params, terms, scale=problem.scale).around(x, RESTART_RADIUS), x)
+        best, problem = optimise(Problem(params, terms, scale=problem.scale, threads=threads).around(x, RESTART_RADIUS),
+                                 x)
         n_before = n_jac
         x, r, drapes, settled, (cov, sd_x, err_x, n_jac) = at_optimum(best, problem)
         n_jac += n_before
@@ -938,7 +990,7 @@ def _warn_single_strip(problem: Problem) -> None:
 def fit(scene: str | Callable, target, *, fabric: Fabric, free: Sequence[str] | str = ("bend",),
         noise: float = 5e-4, starts: int = 1, maxiter: int = 40, gtol: float | None = None,
         progress: Callable[[dict], None] | None = None, checkpoint=None, resume: bool = False,
-        should_stop=None, discretisation: bool = True, **scene_kwargs) -> FitResult:
+        should_stop=None, discretisation: bool = True, threads: int | None = None, **scene_kwargs) -> FitResult:
     """Fit the free parameters of `fabric` to one measurement.
 
     Args:
@@ -954,7 +1006,7 @@ def fit(scene: str | Callable, target, *, fabric: Fabric, free: Sequence[str] | 
     """
     return fit_joint([(scene, target, scene_kwargs)], fabric=fabric, free=free, noise=noise, starts=starts,
                      maxiter=maxiter, gtol=gtol, progress=progress, checkpoint=checkpoint, resume=resume,
-                     should_stop=should_stop, discretisation=discretisation)
+                     should_stop=should_stop, discretisation=discretisation, threads=threads)
 
 
 __all__ = ["FitInterrupted", "FitResult", "IdentifiabilityWarning", "Problem", "UNIDENTIFIABLE", "fit",

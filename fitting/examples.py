@@ -159,7 +159,7 @@ def fit_five(measurements: list[tuple], start: cj.Fabric, progress=None, stage=N
     then all five to every measurement together from there (each stage's standard errors
     scale the joint fit's variables; the joint fit is the result). `stage(i, text)` is
     told when each of the three stages starts. Returns the joint `FitResult`."""
-    from .calibrate import fit_joint
+    from .calibrate import CompileAhead, fit_joint
 
     stage = stage or (lambda i, text: None)
     quiet = {"progress": progress, "should_stop": options.get("should_stop")}
@@ -167,10 +167,17 @@ def fit_five(measurements: list[tuple], start: cj.Fabric, progress=None, stage=N
     strips = [m for m in measurements if m[0] == "cantilever"]
     if not forces or not strips:
         raise ValueError("fit_five needs tensile/bias force records and cantilever strips")
-    stage(1, "tensile and bias-extension forces (stretch, shear)")
-    membrane = fit_joint(forces, fabric=start, free=MEMBRANE, **quiet)
-    stage(2, "warp and weft strips (bending)")
-    bending = fit_joint(strips, fabric=membrane.fabric, free=BENDING, **quiet)
+    # the later stages' programs compile beside the first stage's solves (a cold first run
+    # spends about half its time compiling)
+    ahead = CompileAhead([m for m in measurements if not any(m is f for f in forces)], start,
+                         should_stop=options.get("should_stop"))
+    try:
+        stage(1, "tensile and bias-extension forces (stretch, shear)")
+        membrane = fit_joint(forces, fabric=start, free=MEMBRANE, **quiet)
+        stage(2, "warp and weft strips (bending)")
+        bending = fit_joint(strips, fabric=membrane.fabric, free=BENDING, **quiet)
+    finally:
+        ahead.wait()
     stage(3, "all five parameters to all the tests together")
     scale = {**membrane.relative_stderr(), **bending.relative_stderr()}
     # the strips on the meshes stage 2 refined or regraded them to (they then name their

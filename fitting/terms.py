@@ -36,6 +36,7 @@ from clothjax.fabric import KES_B, KES_G
 from . import losses
 from .targets import (KES, LAB_NUMBERS, BendingLength, DrapeCoefficient, ForceExtension, ShadowContour, ShearAngles,
                       check_units, load_target)
+from .threads import each
 
 SCENES = ("cantilever", "cusick", "tensile", "bias", "kes")
 """The built-in scenes. "kes" simulates nothing: the Kawabata instruments measure the
@@ -269,16 +270,16 @@ def _shadow_summary(drape: Drape) -> Array:
     return shadow_quantiles(lab.shadow_profile(drape, N_ANGLES)[1])
 
 
-def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape, measure: Callable = _shadow_summary) -> float:
+def fold_spread(scene, fabric: Fabric, kwargs: dict, drape: Drape, measure: Callable = _shadow_summary,
+                threads: int = 1, seeds: int = FOLD_SEEDS) -> float:
     """How much `measure(drape)` (default: the shadow summary, m) of one drape varies
-    between repeats of the test: the RMS difference between fold patterns (`FOLD_SEEDS`
-    more seeds) over √2."""
-    if scene != "cusick":
+    between repeats of the test: the RMS difference between fold patterns (`seeds` more,
+    `threads` of them simulated at once) over √2; 0 without seeds."""
+    if scene != "cusick" or seeds < 1:
         return 0.0
     items = tuple(sorted(kwargs.items()))
-    q = [np.atleast_1d(np.asarray(measure(drape)))]
-    for k in range(1, FOLD_SEEDS + 1):
-        q.append(np.atleast_1d(np.asarray(measure(run_scene(scene, fabric, reseeded(items, k))))))
+    repeats = each(lambda k: run_scene(scene, fabric, reseeded(items, k)), range(1, seeds + 1), threads)
+    q = [np.atleast_1d(np.asarray(measure(d))) for d in (drape, *repeats)]
     diffs = [q[i] - q[j] for i in range(len(q)) for j in range(i)]
     return float(np.sqrt(np.mean(np.square(diffs)) / 2))
 
@@ -322,12 +323,14 @@ def _strip_kwargs(fabric: Fabric, kwargs: dict) -> dict:
     return kwargs
 
 
-def make_terms(scene, target, kwargs: dict, start: Fabric, noise: float) -> tuple[Term, ...]:
+def make_terms(scene, target, kwargs: dict, start: Fabric, noise: float, threads: int = 1,
+               fold_seeds: int = FOLD_SEEDS) -> tuple[Term, ...]:
     """The Terms of one measurement: one, or for a lab number one per value that needs its
-    own specimen (a `BendingLength` has a strip per grain)."""
+    own specimen (a `BendingLength` has a strip per grain). `threads`: drapes simulated at
+    once; `fold_seeds`: repeats of a Cusick test that measure its spread (`fold_spread`)."""
     if isinstance(target, LAB_NUMBERS):
-        return _lab_number_terms(scene, target, dict(kwargs), start)
-    return (make_term(scene, target, kwargs, start, noise),)
+        return _lab_number_terms(scene, target, dict(kwargs), start, threads, fold_seeds)
+    return (make_term(scene, target, kwargs, start, noise, threads, fold_seeds),)
 
 
 STRIP_LENGTH = 0.20
@@ -343,7 +346,8 @@ def check_overhangs(target: BendingLength, strip: float = STRIP_LENGTH) -> None:
                              f"than the {strip:g} m strip: bending lengths are in metres")
 
 
-def _lab_number_terms(scene, target, kwargs: dict, start: Fabric) -> tuple[Term, ...]:
+def _lab_number_terms(scene, target, kwargs: dict, start: Fabric, threads: int = 1,
+                      fold_seeds: int = FOLD_SEEDS) -> tuple[Term, ...]:
     """Terms for a `BendingLength` (cantilever), `KES` ("kes") or `DrapeCoefficient` (cusick)."""
     wanted = {BendingLength: "cantilever", KES: "kes", DrapeCoefficient: "cusick"}[type(target)]
     if scene != wanted:
@@ -376,14 +380,15 @@ def _lab_number_terms(scene, target, kwargs: dict, start: Fabric) -> tuple[Term,
     items = tuple(sorted(kwargs.items()))
     drape = run_scene(scene, start, items)
     measure = lambda d: lab.drape_coefficient(d, N_ANGLES)
-    noise = float(np.hypot(target.sd, fold_spread(scene, start, kwargs, drape, measure)))
+    noise = float(np.hypot(target.sd, fold_spread(scene, start, kwargs, drape, measure, threads, fold_seeds)))
     nodes = -1 if target.nodes is None else target.nodes
     term = Term(scene, items, "dc", jnp.asarray([target.dc]), jnp.asarray(noise), drape.positions, jnp.asarray(nodes))
     # the folds formed at the start; with a node count, the measured number where it can
     return (refold(term, start) if nodes >= 0 else term,)
 
 
-def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
+def make_term(scene, target, kwargs: dict, start: Fabric, noise: float, threads: int = 1,
+              fold_seeds: int = FOLD_SEEDS) -> Term:
     """Build a Term from user input.
 
     Runs a Cusick or custom scene once at the start fabric (for folds to continue from, and
@@ -428,7 +433,7 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float) -> Term:
     else:
         return Term(scene, items, "points", jnp.asarray(target.points), jnp.asarray(noise))
     data = np.asarray(shadow_quantiles(jnp.asarray(radii)))
-    noise = float(np.hypot(noise, fold_spread(scene, start, kwargs, drape)))
+    noise = float(np.hypot(noise, fold_spread(scene, start, kwargs, drape, threads=threads, seeds=fold_seeds)))
     return Term(scene, items, "contour", jnp.asarray(data), jnp.asarray(noise), continue_from, jnp.asarray(nodes))
 
 

@@ -38,7 +38,7 @@ def strips(cotton):
 
 def test_cantilever_bend_recovered_within_uncertainty(cotton, strips):
     start = cotton.replace(bend=cotton.bend * 2.5)
-    result = fitting.fit("cantilever", scan(strips["warp"]), fabric=start, free=("bend",))
+    result = fitting.fit("cantilever", scan(strips["warp"]), fabric=start, free=("bend",), threads=2)
     assert result.converged, result.message
     fitted, sd = result.values["bend"][0], result.stderr["bend"][0]
     assert abs(fitted - 1.6e-5) < 3 * sd and sd < 0.02 * fitted
@@ -53,6 +53,12 @@ def test_cantilever_bend_recovered_within_uncertainty(cotton, strips):
     # for the discretisation estimate (the strip on its own and on a finer mesh)
     assert result.n_evals == len(result.history) + 2 + 2 + 2 and result.seconds > 0
     assert 0 < result.discretisation["bend"][0] < min(sd, 0.01 * fitted)
+    # its drapes solved one at a time: the same fit to the last bit
+    serial = fitting.fit("cantilever", scan(strips["warp"]), fabric=start, free=("bend",), threads=1)
+    assert serial.values["bend"][0] == fitted and serial.stderr["bend"][0] == sd
+    assert serial.discretisation["bend"][0] == result.discretisation["bend"][0]
+    with pytest.raises(ValueError, match="threads must be a positive integer"):
+        fitting.fit("cantilever", scan(strips["warp"]), fabric=start, threads=0)
 
 
 def test_a_second_fit_compiles_nothing(cotton, strips):

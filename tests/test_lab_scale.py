@@ -83,6 +83,26 @@ def test_lru_jit_keeps_the_most_recent_programs_and_still_differentiates():
         LRUJit(lambda x: x, maxsize=0)
 
 
+def test_threads_calling_a_new_program_at_once_compile_it_once():
+    import threading
+    import time
+
+    from fitting.threads import each
+
+    traced = []
+
+    @lru_jit
+    def f(x):
+        traced.append(threading.get_ident())
+        time.sleep(0.2)  # a slow trace: the other threads arrive while it runs
+        return jnp.sum(x**2)
+
+    out = each(lambda k: float(f(jnp.full(3, float(k)))), range(6), threads=3)
+    assert out == [3.0 * k * k for k in range(6)]  # in order
+    assert len(traced) == 1
+    assert each(lambda k: k + 1, [], threads=4) == [] and each(lambda k: k + 1, [1, 2], threads=1) == [2, 3]
+
+
 def _mappings() -> int:
     with open("/proc/self/maps") as f:
         return sum(1 for _ in f)

@@ -112,16 +112,17 @@ def _spec(text: str) -> Spec:
 
 
 _THREADS_SET = False
+_THREADS = None
 
 
 def limit_threads(threads: int | None) -> None:
     """Run this process's XLA and BLAS on `threads` threads (once, before jax's first
     computation; later calls do nothing). Workers that share a machine's cores each
     take their share instead of all contending for all cores."""
-    global _THREADS_SET
+    global _THREADS_SET, _THREADS
     if _THREADS_SET or threads is None:
         return
-    _THREADS_SET = True
+    _THREADS_SET, _THREADS = True, int(threads)
     from jax._src import xla_bridge
 
     if not xla_bridge._backends:  # flags are read when the backend starts
@@ -131,6 +132,12 @@ def limit_threads(threads: int | None) -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(threads)
+
+
+def worker_threads() -> int:
+    """The cores this worker process may use (its share, `limit_threads`), 1 if not set:
+    a task that could run things at once (a fit's drapes) uses no more."""
+    return 1 if _THREADS is None else _THREADS
 
 
 def run_task(spec_text: str, index: int, threads: int | None = None) -> dict:
