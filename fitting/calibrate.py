@@ -667,26 +667,42 @@ def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarr
     return out, n
 
 
-class _CompileAhead:
-    """Programs a fit will need later, compiled in a thread while it runs: the optimiser's
-    (`_minimize_bfgs`, needed once the variables are scaled), then those of the finer
-    meshes of the discretisation estimate (`Term.refined`: a new mesh topology, whose
-    solver, start shape and residuals compile for several seconds). XLA compiles on about
-    1.4 of this machine's 2 cores and tracing and the fit's own solves on one, so the
-    thread mostly uses time that would be idle (a cold first cantilever fit: ~2 s sooner).
-    `wait` before the finer meshes' programs are used (the work here is only compiling: a
-    failure leaves the real call to fail with its own message)."""
+class CompileAhead:
+    """Programs a fit will need later, compiled in a thread while it (or an earlier fit)
+    runs. XLA compiles on about 1.4 of this machine's 2 cores and tracing and the fit's own
+    solves on one, so the thread mostly uses time that would be idle (a cold first
+    cantilever fit: ~2 s sooner). The work runs the real functions once and drops their
+    results; a program the fit needs while it is still compiling here is waited for, not
+    compiled twice (`clothjax.compiled.LRUJit`), and an error is left for the real call to
+    meet with its own message. `wait` before the programs are needed, and before the
+    process may end (the thread is no daemon: a process that ends while XLA compiles in
+    it waits for it)."""
 
-    def __init__(self, problem: Problem, refined: bool):
-        fine = [f for f in (t.refined() for t in problem.terms) if f is not None] if refined else []
-        # not a daemon: a process that ends while XLA compiles in this thread waits for it
-        self._thread = threading.Thread(target=self._run, args=(problem.params, fine))
+    def __init__(self, work: Callable[[], None]):
+        self._thread = threading.Thread(target=self._run, args=(work,), name="clothjax-compile-ahead")
         self._thread.start()
 
     @staticmethod
-    def _run(params, fine):
-        x, padded = np.zeros(params.size), np.zeros(len(AXES))
+    def _run(work):
         try:
+            work()
+        except Exception:  # noqa: BLE001 (only a warm-up)
+            pass
+
+    def wait(self) -> None:
+        self._thread.join()
+
+    @classmethod
+    def for_fit(cls, problem: Problem, refined: bool) -> "CompileAhead":
+        """The optimiser (`_minimize_bfgs`, needed once the variables are scaled), then, if
+        `refined`, the programs of the finer meshes of the discretisation estimate
+        (`Term.refined`: a new mesh topology, whose solver, start shape and residuals
+        compile for several seconds)."""
+        params = problem.params
+        fine = [f for f in (t.refined() for t in problem.terms) if f is not None] if refined else []
+
+        def work():
+            x, padded = np.zeros(params.size), np.zeros(len(AXES))
             # the optimiser compiled by running it for no iterations on a stand-in loss, with
             # the argument types of `_bfgs`'s call (the same entry of jit's cache)
             token = _EVALUATORS.add(lambda y: (np.asarray(0.0), padded))
@@ -699,46 +715,32 @@ class _CompileAhead:
                 shared, setup = term.shared()
                 jax.block_until_ready(_term_residuals(params.on_axes(), shared, params.embedding() @ x,
                                                       drape.positions, setup))
-        except Exception:  # noqa: BLE001 (only a warm-up)
-            pass
 
-    def wait(self) -> None:
-        self._thread.join()
+        return cls(work)
 
+    @classmethod
+    def for_measurements(cls, measurements: Sequence[tuple], fabric: Fabric, noise: float = 5e-4,
+                         should_stop: Callable[[], bool] | None = None) -> "CompileAhead":
+        """The solvers and loss programs a later fit of `measurements` will need
+        (`examples.fit_five`: the strips' and the Cusick test's while it fits the
+        membrane): their terms made at `fabric` and evaluated once (the programs are the
+        same for every fabric, see `Problem.evaluate`). Once `should_stop()` is true,
+        nothing more is started."""
+        measurements, stop = list(measurements), should_stop or (lambda: False)
 
-class CompileAhead:
-    """The programs a later fit of `measurements` will need, compiled in a thread now, while
-    an earlier fit runs (`examples.fit_five`: the strips' and the Cusick test's while the
-    membrane is fitted). The terms are made at `fabric` and evaluated once, which compiles
-    their solvers and loss programs (shared with the later fit: compiled programs are the
-    same for every fabric, see `Problem.evaluate`); the results are dropped. A program
-    that the fit needs while it is still compiling here is waited for, not compiled twice
-    (`clothjax.compiled.LRUJit`). Once `should_stop()` is true, nothing more is started.
-    `wait` before the process may end."""
+        def work():
+            params = Parameters(("bend",), fabric)
+            for scene, target, kwargs in measurements:
+                if stop():
+                    return
+                try:
+                    # without the repeats that measure a Cusick test's spread: the same programs
+                    terms = make_terms(scene, target, kwargs, fabric, noise, fold_seeds=0)
+                    Problem(params, terms).evaluate(np.zeros(params.size))
+                except Exception:  # noqa: BLE001 (the others may still compile)
+                    pass
 
-    def __init__(self, measurements: Sequence[tuple], fabric: Fabric, noise: float = 5e-4,
-                 should_stop: Callable[[], bool] | None = None):
-        # not a daemon: a process that ends while XLA compiles in this thread waits for it
-        self._thread = threading.Thread(target=self._run, args=(list(measurements), fabric, noise,
-                                                                should_stop or (lambda: False)),
-                                        name="clothjax-compile-ahead")
-        self._thread.start()
-
-    @staticmethod
-    def _run(measurements, fabric, noise, should_stop):
-        params = Parameters(("bend",), fabric)
-        for scene, target, kwargs in measurements:
-            if should_stop():
-                return
-            try:
-                # without the repeats that measure a Cusick test's spread: the same programs
-                terms = make_terms(scene, target, kwargs, fabric, noise, fold_seeds=0)
-                Problem(params, terms).evaluate(np.zeros(params.size))
-            except Exception:  # noqa: BLE001 (only a warm-up: the fit meets any error itself)
-                pass
-
-    def wait(self) -> None:
-        self._thread.join()
+        return cls(work)
 
 
 def fit_joint(
@@ -836,7 +838,7 @@ def fit_joint(
     problem = Problem(params, tuple(terms), threads=threads)
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)
-    ahead = _CompileAhead(problem, refined=discretisation and uncertainty)
+    ahead = CompileAhead.for_fit(problem, refined=discretisation and uncertainty)
     known = {} if scale is None else dict(scale)
     for name in known:
         if name not in free:

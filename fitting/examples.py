@@ -162,15 +162,15 @@ def fit_five(measurements: list[tuple], start: cj.Fabric, progress=None, stage=N
     from .calibrate import CompileAhead, fit_joint
 
     stage = stage or (lambda i, text: None)
-    quiet = {"progress": progress, "should_stop": options.get("should_stop")}
+    quiet = {"progress": progress, "should_stop": options.get("should_stop"), "threads": options.get("threads")}
     forces = [m for m in measurements if m[0] in ("tensile", "bias") and "extension" not in m[2]]
     strips = [m for m in measurements if m[0] == "cantilever"]
     if not forces or not strips:
         raise ValueError("fit_five needs tensile/bias force records and cantilever strips")
     # the later stages' programs compile beside the first stage's solves (a cold first run
     # spends about half its time compiling)
-    ahead = CompileAhead([m for m in measurements if not any(m is f for f in forces)], start,
-                         should_stop=options.get("should_stop"))
+    ahead = CompileAhead.for_measurements([m for m in measurements if not any(m is f for f in forces)], start,
+                                          should_stop=options.get("should_stop"))
     try:
         stage(1, "tensile and bias-extension forces (stretch, shear)")
         membrane = fit_joint(forces, fabric=start, free=MEMBRANE, **quiet)
