@@ -69,17 +69,15 @@ class LRUJit:
         jitted = jax.jit(run)
         # jit does not serialise compiles: two threads calling a new program at once would
         # both trace and compile it
-        first = threading.Lock()
-        compiled = []
+        first, compiled = threading.Lock(), threading.Event()
 
         def call(dynamic):
-            if not compiled:
+            if compiled.is_set():
+                out = jitted(dynamic)
+            else:
                 with first:
-                    if not compiled:
-                        out = jitted(dynamic)
-                        compiled.append(True)
-                        return eqx.combine(out, outputs["static"])
-            out = jitted(dynamic)
+                    out = jitted(dynamic)
+                    compiled.set()
             return eqx.combine(out, outputs["static"])
 
         return call

@@ -234,6 +234,14 @@ def _term_residuals(params: Parameters, term: Term, x, settled, setup=None) -> A
     return _residuals_at(params, term, x, settled, setup)[0]
 
 
+def _residuals_without_gradient(params: Parameters, term: Term, x: np.ndarray) -> tuple[Drape, Array]:
+    """A term's drape at log-factors x (p,) of `params` and its residuals (M_t,), by the
+    compiled `_term_residuals` that every free set and specimen size of its kind shares."""
+    drape = term.drape(params.fabric(jnp.asarray(x)))
+    shared, setup = term.shared()
+    return drape, _term_residuals(params.on_axes(), shared, params.embedding() @ x, drape.positions, setup)
+
+
 def _follow(problem: Problem, shapes) -> Problem:
     """The problem with its Cusick drapes continuing from `shapes` (the same folds, settled
     at a nearby fabric)."""
@@ -590,7 +598,6 @@ def _discretisation_error(problem: Problem, x: np.ndarray, hessian: np.ndarray,
     the limit of fine meshes); NaN in directions H does not constrain."""
     P = problem.size
     change, n = np.zeros(P), 0
-    embedding, on_axes = problem.params.embedding(), problem.params.on_axes()
     half_squares = lambda r: 0.5 * np.sum(np.where(np.isfinite(r), r, 0.0) ** 2)
     for term, rows in zip(problem.terms, problem.term_rows()):
         fine = term.refined()
@@ -601,16 +608,14 @@ def _discretisation_error(problem: Problem, x: np.ndarray, hessian: np.ndarray,
         # a parameter the term hardly responds to (a strip's stretch) moves its gradient by
         # as little on the finer mesh
         responds = sensitivity > 1e-3 * max(sensitivity.max(initial=0.0), 1e-300)
-        term_change, (shared, setup) = np.zeros(P), fine.shared()
+        term_change = np.zeros(P)
         for i in np.flatnonzero(responds):
             halves = []
             for sign in (1.0, -1.0):
-                xi = x + sign * FD_STEP * np.eye(P)[i]
-                drape = fine.drape(problem.params.fabric(jnp.asarray(xi)))
+                drape, r = _residuals_without_gradient(problem.params, fine, x + sign * FD_STEP * np.eye(P)[i])
                 n += 1
                 if not bool(jnp.all(drape.converged)):
                     break
-                r = _term_residuals(on_axes, shared, embedding @ xi, drape.positions, setup)
                 halves.append(half_squares(np.asarray(r)))
             if len(halves) < 2:
                 warnings.warn(f"the refined {term.scene} drape did not settle: its discretisation error is not "
@@ -702,7 +707,7 @@ class CompileAhead:
         fine = [f for f in (t.refined() for t in problem.terms) if f is not None] if refined else []
 
         def work():
-            x, padded = np.zeros(params.size), np.zeros(len(AXES))
+            padded = np.zeros(len(AXES))
             # the optimiser compiled by running it for no iterations on a stand-in loss, with
             # the argument types of `_bfgs`'s call (the same entry of jit's cache)
             token = _EVALUATORS.add(lambda y: (np.asarray(0.0), padded))
@@ -711,10 +716,7 @@ class CompileAhead:
             finally:
                 _EVALUATORS.discard(token)
             for term in fine:
-                drape = term.drape(params.fabric(jnp.asarray(x)))
-                shared, setup = term.shared()
-                jax.block_until_ready(_term_residuals(params.on_axes(), shared, params.embedding() @ x,
-                                                      drape.positions, setup))
+                jax.block_until_ready(_residuals_without_gradient(params, term, np.zeros(params.size)))
 
         return cls(work)
 

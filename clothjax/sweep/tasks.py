@@ -111,18 +111,18 @@ def _spec(text: str) -> Spec:
     return from_json(text)
 
 
-_THREADS_SET = False
 _THREADS = None
+"""This process's share of the cores, once `limit_threads` has set it."""
 
 
 def limit_threads(threads: int | None) -> None:
     """Run this process's XLA and BLAS on `threads` threads (once, before jax's first
     computation; later calls do nothing). Workers that share a machine's cores each
     take their share instead of all contending for all cores."""
-    global _THREADS_SET, _THREADS
-    if _THREADS_SET or threads is None:
+    global _THREADS
+    if _THREADS is not None or threads is None:
         return
-    _THREADS_SET, _THREADS = True, int(threads)
+    _THREADS = int(threads)
     from jax._src import xla_bridge
 
     if not xla_bridge._backends:  # flags are read when the backend starts
