@@ -1,8 +1,9 @@
 """The drape atlas: Cusick drape coefficient and fold count over bending length × density
 for each specimen size, from a sweep file, and a test of the similarity law.
 
-    clothjax sweep experiments/sweeps/cusick-atlas.toml --out atlas.h5      # ~10 min, 2 cores
-    python experiments/drape_atlas.py atlas.h5 [--out experiments/out]
+    clothjax sweep experiments/sweeps/cusick-atlas.toml --out atlas.h5      # ~12 min, 2 cores
+    clothjax sweep experiments/sweeps/cusick-similarity.toml --out similarity.h5   # ~5 min
+    python experiments/drape_atlas.py atlas.h5 [--control similarity.h5] [--out experiments/out]
 
 The sweep's tasks need `specimen_diameter`, `bending_length` and `density` (axes or fixed)
 and the outputs `drape_coefficient` and `node_count`.
@@ -19,6 +20,14 @@ script tests it two ways:
    one curve, and whether it collapses better on the overhang ratio (R − r)/c: the RMS
    deviation of all drapes from one smooth curve (a cubic in log of the ratio) for
    each choice.
+
+The law holds only if the fabric's other dimensionless groups are the same at every
+density: the membrane's ρ g R / shear and ρ g R / stretch are not, when the stiffnesses are
+fixed and the density varies. `--control` takes a sweep (`cusick-similarity.toml`) of one
+specimen size whose stretch and shear stiffnesses scale with the density, so R/c is the
+only group that varies along its density axis: its spread over density at one c is the
+drape's own scatter (its fold pattern), and what the atlas's spread has beyond it is the
+membrane's effect.
 
 Outputs (written atomically): drape_atlas.png (DC and node-count maps per specimen size;
 DC against R/c and (R − r)/c), drape_atlas.md and drape_atlas.json.
@@ -54,24 +63,41 @@ def collapse(ratio: np.ndarray, dc: np.ndarray) -> float:
     return float(np.sqrt(np.mean((dc - np.polyval(coeffs, x)) ** 2)))
 
 
-def analyse(r: dict) -> dict:
+def _size_summary(d: float, c, dc, nodes) -> dict:
+    """One specimen size's drapes (arrays over its drapes)."""
+    spread_density = [float(np.ptp(dc[np.isclose(c, ci)])) for ci in np.unique(c)]
+    # the same, among drapes of one bending length that also have the same node count
+    same_nodes = [float(np.ptp(dc[np.isclose(c, ci) & (nodes == n)])) for ci in np.unique(c)
+                  for n in np.unique(nodes[np.isclose(c, ci)]) if (np.isclose(c, ci) & (nodes == n)).sum() > 1]
+    return {"specimen_diameter": float(d), "drapes": int(len(dc)),
+            "dc_range": [float(dc.min()), float(dc.max())],
+            "nodes_range": [int(nodes.min()), int(nodes.max())],
+            "dc_spread_over_density_max": max(spread_density),
+            "dc_spread_over_density_median": float(np.median(spread_density)),
+            "dc_spread_same_nodes_median": float(np.median(same_nodes)) if same_nodes else float("nan"),
+            "dc_spread_over_bending_length": float(np.ptp(dc))}
+
+
+def _done(r: dict):
     done = r["status"] == 1
     D = _values(r, "specimen_diameter", 0.30)[done]  # lab.cusick's defaults
     c, rho = (_values(r, k)[done] for k in ("bending_length", "density"))
     support = _values(r, "support_diameter", 0.18)[done]
-    dc = r["results"]["drape_coefficient"][done]
-    nodes = r["results"]["node_count"][done]
+    return done, D, c, rho, support, r["results"]["drape_coefficient"][done], r["results"]["node_count"][done]
+
+
+def analyse(r: dict, control: dict | None = None) -> dict:
+    done, D, c, rho, support, dc, nodes = _done(r)
     out = {"tasks": int(len(r["status"])), "done": int(done.sum()), "sizes": []}
     for d in np.unique(D):
         m = D == d
-        spread_density = [float(np.ptp(dc[m & np.isclose(c, ci)])) for ci in np.unique(c[m])]
-        out["sizes"].append({
-            "specimen_diameter": float(d), "drapes": int(m.sum()),
-            "dc_range": [float(dc[m].min()), float(dc[m].max())],
-            "nodes_range": [int(nodes[m].min()), int(nodes[m].max())],
-            "dc_spread_over_density_max": max(spread_density), "dc_spread_over_density_median": float(np.median(spread_density)),
-            "dc_spread_over_bending_length": float(np.ptp(dc[m])),
-        })
+        out["sizes"].append(_size_summary(d, c[m], dc[m], nodes[m]))
+    if control is not None:
+        _, Dk, ck, _, _, dck, nodesk = _done(control)
+        if len(np.unique(Dk)) != 1:
+            raise SystemExit("drape_atlas: the control sweep must have one specimen size")
+        out["control"] = _size_summary(Dk[0], ck, dck, nodesk)
+        out["control_arrays"] = {"c": ck.tolist(), "rho": _done(control)[3].tolist(), "dc": dck.tolist()}
     R, rs = D / 2, support / 2
     out["collapse_rms_R_over_c"] = collapse(R / c, dc)
     out["collapse_rms_overhang_over_c"] = collapse((R - rs) / c, dc)
@@ -120,6 +146,9 @@ def figure(a: dict, path: Path) -> None:
             m = arr["D"] == d
             ax.scatter(ratio[m], arr["dc"][m], s=12, label=f"{100 * d:.0f} cm")
         ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xticks([t for t in (0.5, 1, 2, 3, 5, 10, 20, 30) if ratio.min() <= t <= ratio.max()])
         ax.set_xlabel(label)
         ax.set_ylabel("drape coefficient")
         ax.set_title(f"collapse on {label}: RMS {a['collapse_rms_' + key]:.3f}")
@@ -127,7 +156,24 @@ def figure(a: dict, path: Path) -> None:
     for j in range(len(sizes), columns):
         for i in (0, 1):
             axes[i, j].axis("off")
-    for j in range(2, columns):
+    if "control_arrays" in a and columns > 2:  # DC over c at each density, fixed vs scaled membrane
+        ax, k = axes[2, 2], {name: np.asarray(v) for name, v in a["control_arrays"].items()}
+        d = a["control"]["specimen_diameter"]
+        m = np.isclose(arr["D"], d)
+        for i, rho in enumerate(np.unique(k["rho"])):
+            colour = plt.cm.cividis(i / max(len(np.unique(k["rho"])) - 1, 1))
+            mk, ma = np.isclose(k["rho"], rho), m & np.isclose(arr["rho"], rho)
+            ax.plot(100 * k["c"][mk], k["dc"][mk], "-", color=colour, lw=1)
+            ax.plot(100 * arr["c"][ma], arr["dc"][ma], "o", color=colour, ms=3, label=f"ρ {rho:.2f}")
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xticks([1, 2, 3, 4])
+        ax.set_xlabel("bending length c, cm")
+        ax.set_ylabel("drape coefficient")
+        ax.set_title(f"{100 * d:.0f} cm: fixed membrane (dots), ∝ ρ (lines)")
+        ax.legend(fontsize=7)
+    for j in range(2 if "control_arrays" not in a else 3, columns):
         axes[2, j].axis("off")
     fig.tight_layout()
     with atomic_path(path) as tmp:
@@ -138,6 +184,7 @@ def figure(a: dict, path: Path) -> None:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("results", help="a sweep results file (.h5) with the atlas's axes")
+    p.add_argument("--control", help="a sweep of one size with stretch and shear ∝ density (cusick-similarity.toml)")
     p.add_argument("--out", default=str(Path(__file__).parent / "out"), help="output folder")
     args = p.parse_args(argv)
     out = Path(args.out)
@@ -145,22 +192,38 @@ def main(argv=None):
         sys.exit(f"drape_atlas: output folder {out} does not exist")
     try:
         r = read_results(args.results)
+        control = read_results(args.control) if args.control else None
     except (ValueError, OSError) as e:
         sys.exit(f"drape_atlas: {e}")
-    a = analyse(r)
+    a = analyse(r, control)
     figure(a, out / "drape_atlas.png")
     lines = ["# Drape atlas", "", f"From `{Path(args.results).name}`: {a['done']} of {a['tasks']} drapes. "
              f"Code: {json.dumps(source_fingerprint())}", "",
-             "| specimen | drapes | DC range | nodes | DC spread over density at one c (median / max) | DC spread over c |",
-             "|---|---|---|---|---|---|"]
-    for s in a["sizes"]:
-        lines.append(f"| {100 * s['specimen_diameter']:.0f} cm | {s['drapes']} | {s['dc_range'][0]:.3f}–{s['dc_range'][1]:.3f} "
+             "| specimen | drapes | DC range | nodes | DC spread over density at one c (median / max) "
+             "| the same, same node count (median) | DC spread over c |",
+             "|---|---|---|---|---|---|---|"]
+    rows = [(f"{100 * s['specimen_diameter']:.0f} cm", s) for s in a["sizes"]]
+    if "control" in a:
+        rows.append((f"{100 * a['control']['specimen_diameter']:.0f} cm, stretch and shear ∝ ρ "
+                     f"(`{Path(args.control).name}`)", a["control"]))
+    for label, s in rows:
+        lines.append(f"| {label} | {s['drapes']} | {s['dc_range'][0]:.3f}–{s['dc_range'][1]:.3f} "
                      f"| {s['nodes_range'][0]}–{s['nodes_range'][1]} | {s['dc_spread_over_density_median']:.4f} / "
-                     f"{s['dc_spread_over_density_max']:.4f} | {s['dc_spread_over_bending_length']:.3f} |")
+                     f"{s['dc_spread_over_density_max']:.4f} | {s['dc_spread_same_nodes_median']:.4f} "
+                     f"| {s['dc_spread_over_bending_length']:.3f} |")
     lines += ["", f"Collapse of all sizes onto one curve (RMS deviation from a cubic in log ratio): "
               f"R/c {a['collapse_rms_R_over_c']:.4f}, (R − r)/c {a['collapse_rms_overhang_over_c']:.4f}.", ""]
+    if "control" in a:
+        k = a["control"]
+        same = [s for s in a["sizes"] if np.isclose(s["specimen_diameter"], k["specimen_diameter"])]
+        if same:
+            lines += [f"Similarity at {100 * k['specimen_diameter']:.0f} cm: DC's spread over density at one bending "
+                      f"length is {same[0]['dc_spread_over_density_median']:.4f} (median) with fixed stretch and "
+                      f"shear stiffnesses and {k['dc_spread_over_density_median']:.4f} with both ∝ ρ; the part "
+                      "the control removes comes from the membrane's compliance under the specimen's "
+                      "weight (ρ g R over the stretch and shear stiffnesses), not from the bending.", ""]
     write_text(out / "drape_atlas.md", "\n".join(lines))
-    write_text(out / "drape_atlas.json", json.dumps({k: v for k, v in a.items() if k != "arrays"}, indent=1))
+    write_text(out / "drape_atlas.json", json.dumps({k: v for k, v in a.items() if not k.endswith("arrays")}, indent=1))
     print("\n".join(lines))
 
 

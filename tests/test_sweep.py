@@ -269,3 +269,40 @@ def test_local_engine_reruns_the_task_of_a_worker_that_died(tmp_path, monkeypatc
     a, b = sweep.read_results(killed_and_resumed[0]), sweep.read_results(out)
     for name in a["results"]:
         np.testing.assert_array_equal(a["results"][name], b["results"][name])
+
+
+def _atlas_results(D, c, rho, dc, nodes):
+    import json
+
+    n = len(dc)
+    return {"status": np.ones(n, int), "attrs": {"spec": json.dumps({"fixed": {"support_diameter": 0.18}})},
+            "parameters": {"specimen_diameter": np.asarray(D, float), "bending_length": np.asarray(c, float),
+                           "density": np.asarray(rho, float)},
+            "results": {"drape_coefficient": np.asarray(dc, float), "node_count": np.asarray(nodes, int)}}
+
+
+def test_drape_atlas_measures_the_similarity_law_and_its_control(tmp_path):
+    """The atlas's analysis on drapes made to obey DC = f((R − r)/c) exactly, plus a density
+    term in the atlas that the control (membrane ∝ ρ) does not have: it finds the collapse
+    on the overhang ratio, not on R/c, the atlas's spread over density and none in the control."""
+    sys.path.insert(0, str(TESTS.parent / "experiments"))
+    try:
+        import drape_atlas
+    finally:
+        sys.path.pop(0)
+    D, c, rho = (g.ravel() for g in np.meshgrid([0.24, 0.30, 0.36], np.geomspace(0.01, 0.04, 6),
+                                                 np.linspace(0.05, 0.35, 4), indexing="ij"))
+    law = lambda D, c: 1 / (1 + ((D / 2 - 0.09) / c / 3) ** 2)  # noqa: E731
+    atlas = _atlas_results(D, c, rho, law(D, c) - 0.1 * (rho - 0.2), np.full(len(D), 6))
+    m = np.isclose(D, 0.30)
+    control = _atlas_results(D[m], c[m], rho[m], law(D[m], c[m]), np.full(m.sum(), 6))
+    a = drape_atlas.analyse(atlas, control)
+    assert a["collapse_rms_overhang_over_c"] < 0.02 < a["collapse_rms_R_over_c"]
+    thirty = next(s for s in a["sizes"] if np.isclose(s["specimen_diameter"], 0.30))
+    assert thirty["dc_spread_over_density_median"] == pytest.approx(0.03)
+    assert a["control"]["dc_spread_over_density_max"] < 1e-12
+    assert a["control"]["drapes"] == m.sum()
+    drape_atlas.figure(a, tmp_path / "atlas.png")
+    assert (tmp_path / "atlas.png").stat().st_size > 10_000
+    with pytest.raises(SystemExit, match="one specimen size"):
+        drape_atlas.analyse(atlas, atlas)
