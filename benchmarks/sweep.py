@@ -10,9 +10,12 @@ Each sweep is a Cusick drape (30 cm on 18 cm, default 6 mm mesh, seed 0) over a 
 bending length (1–4 cm, log) × density (0.05–0.35 kg/m²), run by the `clothjax sweep`
 command in a new process, so its time includes starting the workers and their compiles.
 
-`throughput`: the sweep's wall time against N × one warm settle ÷ cores, the warm settle
-timed in this process (all cores' threads, the median of five fabrics of the grid after a
-first, compiling one). The issue's goal: within 1.2×.
+`throughput`: the sweep's wall time against N × one warm settle ÷ cores. The warm settle
+is timed in this process (all cores' threads, the median of five fabrics of the grid
+after a first, compiling one) before and after the sweep, and the bound takes their mean,
+because the machine's speed drifts. The sweeps run on an empty compiled-program cache (a
+new `CLOTHJAX_CACHE` in the benchmark's temporary folder; this process keeps none), so
+their times include the workers' compiles. The issue's goal: within 1.2×.
 
 `kill`: an uninterrupted sweep, then the same sweep SIGKILLed (with its workers) at
 `--kills` random moments and rerun each time, then run to the end: every result equal to
@@ -63,9 +66,15 @@ def command(spec: Path, out: Path, *extra) -> list[str]:
     return [sys.executable, "-m", "clothjax.cli", "sweep", str(spec), "--out", str(out), *extra]
 
 
-def run(spec: Path, out: Path, *extra) -> float:
+def sweep_env(cache: str = "sweep") -> dict:
+    """The environment of a clothjax command: the compiled-program cache called `cache`
+    (one per engine compared, so neither loads what the other compiled)."""
+    return {**os.environ, "CLOTHJAX_CACHE": str(Path(os.environ["CLOTHJAX_SWEEP_CACHE"]) / cache)}
+
+
+def run(spec: Path, out: Path, *extra, cache: str = "sweep") -> float:
     t = time.perf_counter()
-    proc = subprocess.run(command(spec, out, *extra), capture_output=True, text=True)
+    proc = subprocess.run(command(spec, out, *extra), capture_output=True, text=True, env=sweep_env(cache))
     if proc.returncode != 0:
         raise SystemExit(f"sweep failed: {proc.stderr.strip().splitlines()[-1]}")
     return time.perf_counter() - t
@@ -101,13 +110,16 @@ def warm_settle(spec: Path, repeat: int = 5) -> tuple[float, float]:
 
 def throughput(args, folder: Path) -> dict:
     spec = grid_spec(folder, args.tasks, args.resolution)
-    warm, first = warm_settle(spec)
     cores = os.cpu_count() or 1
+    before, first = warm_settle(spec)
     wall = run(spec, folder / "t.h5", "--engine", args.engine)
+    after, _ = warm_settle(spec)
+    warm = (before + after) / 2
     r = results(folder / "t.h5")
     bound = len(r["status"]) * warm / cores
     return {"bench": "sweep_throughput", "tasks": len(r["status"]), "engine": args.engine, "cores": cores,
             "resolution": args.resolution, "wall_s": round(wall, 1), "warm_settle_s": round(warm, 3),
+            "warm_settle_before_after_s": [round(before, 3), round(after, 3)],
             "first_settle_s": round(first, 1), "ideal_s": round(bound, 1), "ratio": round(wall / bound, 3),
             "median_task_s": round(float(np.nanmedian(r["time_s"])), 3),
             "done": int((r["status"] == 1).sum()), "failed": int((r["status"] == 2).sum())}
@@ -123,7 +135,7 @@ def kill(args, folder: Path) -> dict:
     events = []
     for _ in range(args.kills):
         proc = subprocess.Popen(command(spec, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                start_new_session=True)
+                                start_new_session=True, env=sweep_env())
         before = int((store.status(out) == store.DONE).sum()) if out.exists() else 0
         time.sleep(rng.uniform(0.1, 0.6) * reference)
         alive = proc.poll() is None
@@ -131,7 +143,7 @@ def kill(args, folder: Path) -> dict:
         proc.wait()
         after = int((store.status(out) == store.DONE).sum()) if out.exists() else 0
         events.append({"done_before": before, "done_at_kill": after, "killed_while_running": alive})
-    proc = subprocess.run(command(spec, out), capture_output=True, text=True)
+    proc = subprocess.run(command(spec, out), capture_output=True, text=True, env=sweep_env())
     ran = int(proc.stdout.split(" ran ")[1].split()[0]) if " ran " in proc.stdout else None
     n = len(store.status(out))
     # a task recorded done is never run again: the last run runs exactly the others
@@ -142,8 +154,8 @@ def kill(args, folder: Path) -> dict:
 
 def engines(args, folder: Path) -> dict:
     spec = grid_spec(folder, args.tasks, args.resolution)
-    local = run(spec, folder / "local.h5", "--engine", "local")
-    dask = run(spec, folder / "dask.h5", "--engine", "dask")
+    local = run(spec, folder / "local.h5", "--engine", "local", cache="local")
+    dask = run(spec, folder / "dask.h5", "--engine", "dask", cache="dask")
     median = {k: round(float(np.nanmedian(results(folder / f"{k}.h5")["time_s"])), 3) for k in ("local", "dask")}
     return {"bench": "sweep_engines", "tasks": args.tasks, "local_s": round(local, 1), "dask_s": round(dask, 1),
             "dask_over_local": round(dask / local, 3), "median_task_s": median,
@@ -173,7 +185,8 @@ def batch(args, folder: Path) -> dict:
         files[engine] = folder / f"fits-{engine}.h5"
         t = time.perf_counter()
         proc = subprocess.run([sys.executable, "-m", "clothjax.cli", "fit", "--batch", str(table), "--out",
-                               str(files[engine]), "--engine", engine], capture_output=True, text=True)
+                               str(files[engine]), "--engine", engine], capture_output=True, text=True,
+                              env=sweep_env(engine))
         if proc.returncode != 0:
             raise SystemExit(f"batch fit failed: {proc.stderr.strip().splitlines()[-1]}")
         walls[engine] = time.perf_counter() - t
@@ -185,7 +198,8 @@ def batch(args, folder: Path) -> dict:
         out = folder / f"single-{i}.h5"
         subprocess.run([sys.executable, "-m", "clothjax.cli", "fit", "cantilever", "--bending-length", c,
                         "--free", "bend_warp,bend_weft", "--fabric", "cotton", "--density",
-                        str(a["parameters"]["density"][i]), "--out", str(out)], capture_output=True, check=False)
+                        str(a["parameters"]["density"][i]), "--out", str(out)], capture_output=True, check=False,
+                       env=sweep_env())
         with h5py.File(out) as f:
             for name in ("bend_warp_N_m", "bend_weft_N_m"):
                 worst = max(worst, abs(a["results"][name][i] / f.attrs[f"fabric/{name}"] - 1))
@@ -209,6 +223,10 @@ def main():
     p.add_argument("--singles", type=int, default=3, help="batch: rows also fitted alone by `clothjax fit`")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as d:
+        # the sweeps start with no compiled programs (their times include compiling), and
+        # this process, which imports clothjax only after this, stores none for them
+        os.environ["CLOTHJAX_CACHE"] = "off"
+        os.environ["CLOTHJAX_SWEEP_CACHE"] = str(Path(d) / "compiled")  # + one folder per engine
         record = {"throughput": throughput, "kill": kill, "engines": engines, "batch": batch}[args.what](args, Path(d))
     print(json.dumps(record), flush=True)
 

@@ -15,6 +15,7 @@ from collections.abc import Iterable, Iterator
 from .tasks import run_task
 
 CRASHES_ALLOWED = 2
+"""Times a task may take its worker process down before it is recorded as failed."""
 
 QUIET_DASK = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
               "distributed.admin.system-monitor.interval": "2s", "distributed.worker.memory.monitor-interval": "1s"}
@@ -22,7 +23,6 @@ QUIET_DASK = {"distributed.worker.profile.enabled": False, "distributed.admin.ti
 worker's stacks every 10 ms and tick every 20 ms: on a 2-core machine the scheduler's and
 workers' event loops then took 15 % of a core and the drapes ran 20–35 % slower than in
 the local engine's workers; with these, 10 % and 13 %."""
-"""Times a task may take its worker process down before it is recorded as failed."""
 
 
 def _crashed(index: int, why: str) -> dict:
