@@ -130,6 +130,7 @@ def kill(args, folder: Path) -> dict:
 
     spec = grid_spec(folder, args.tasks, args.resolution)
     reference = run(spec, folder / "ref.h5")
+    n_tasks = len(store.status(folder / "ref.h5"))
     out = folder / "k.h5"
     rng = random.Random(args.seed)
     events = []
@@ -137,9 +138,11 @@ def kill(args, folder: Path) -> dict:
         proc = subprocess.Popen(command(spec, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 start_new_session=True, env=sweep_env())
         before = int((store.status(out) == store.DONE).sum()) if out.exists() else 0
-        time.sleep(rng.uniform(0.1, 0.6) * reference)
+        # a moment within what is left of the work (the reference compiled; these runs load)
+        time.sleep(rng.uniform(0.1, 0.6) * reference * (1 - before / n_tasks))
         alive = proc.poll() is None
-        os.killpg(proc.pid, signal.SIGKILL)
+        if alive:
+            os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
         after = int((store.status(out) == store.DONE).sum()) if out.exists() else 0
         events.append({"done_before": before, "done_at_kill": after, "killed_while_running": alive})
