@@ -106,12 +106,21 @@ def analyse(r: dict, control: dict | None = None) -> dict:
     return out
 
 
+def _log_axis(ax, ticks) -> None:
+    """A log x axis labelled at `ticks` in plain numbers."""
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(ScalarFormatter())
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xticks(ticks)
+
+
 def figure(a: dict, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     from clothjax.drape import atomic_path
 
@@ -130,10 +139,7 @@ def figure(a: dict, path: Path) -> None:
                                                  ("nodes", "magma", "node count"))):
             ax = axes[i, j]
             im = ax.pcolormesh(100 * cs, rhos, grid[name], cmap=cmap, shading="nearest")
-            ax.set_xscale("log")
-            ax.xaxis.set_major_formatter(ScalarFormatter())
-            ax.xaxis.set_minor_formatter(NullFormatter())
-            ax.set_xticks([1, 2, 3, 4])
+            _log_axis(ax, [1, 2, 3, 4])
             ax.set_xlabel("bending length c, cm")
             ax.set_ylabel("density ρ, kg/m²")
             ax.set_title(f"{label}, {100 * d:.0f} cm specimen")
@@ -145,10 +151,7 @@ def figure(a: dict, path: Path) -> None:
         for d in sizes:
             m = arr["D"] == d
             ax.scatter(ratio[m], arr["dc"][m], s=12, label=f"{100 * d:.0f} cm")
-        ax.set_xscale("log")
-        ax.xaxis.set_major_formatter(ScalarFormatter())
-        ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_xticks([t for t in (0.5, 1, 2, 3, 5, 10, 20, 30) if ratio.min() <= t <= ratio.max()])
+        _log_axis(ax, [t for t in (0.5, 1, 2, 3, 5, 10, 20, 30) if ratio.min() <= t <= ratio.max()])
         ax.set_xlabel(label)
         ax.set_ylabel("drape coefficient")
         ax.set_title(f"collapse on {label}: RMS {a['collapse_rms_' + key]:.3f}")
@@ -165,10 +168,7 @@ def figure(a: dict, path: Path) -> None:
             mk, ma = np.isclose(k["rho"], rho), m & np.isclose(arr["rho"], rho)
             ax.plot(100 * k["c"][mk], k["dc"][mk], "-", color=colour, lw=1)
             ax.plot(100 * arr["c"][ma], arr["dc"][ma], "o", color=colour, ms=3, label=f"ρ {rho:.2f}")
-        ax.set_xscale("log")
-        ax.xaxis.set_major_formatter(ScalarFormatter())
-        ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_xticks([1, 2, 3, 4])
+        _log_axis(ax, [1, 2, 3, 4])
         ax.set_xlabel("bending length c, cm")
         ax.set_ylabel("drape coefficient")
         ax.set_title(f"{100 * d:.0f} cm: fixed membrane (dots), ∝ ρ (lines)")
