@@ -3,10 +3,12 @@
     python benchmarks/garments.py                          # shipped garments + GarmentCode's, 1 cm
     python benchmarks/garments.py --resolution 0.02 --only skirt shirt
     python benchmarks/garments.py --only shirt --self-collision 0.002
+    python benchmarks/garments.py --only skirt --coarse 0            # sewn from flat at 1 cm
 
 Each garment is sewn by the `clothjax garment` command in a new process, so its wall time
-includes starting Python, meshing, the mannequin, compiling and writing the files (the
-issue's goal: ≤ 60 s at 1 cm, compilation included). From the written .h5: the largest
+includes starting Python, meshing, the mannequin, compiling (on an empty compiled-program
+cache) and writing the files (the issue's goal: ≤ 60 s at 1 cm, compilation included). At 1
+cm the command sews on a 2 cm mesh first (`garment.COARSE_SPACING`; `--coarse 0`: not). From the written .h5: the largest
 seam gap (goal ≤ 3 mm), the share of particles more than 2 mm inside the body (goal
 < 0.1 %), whether any position is NaN, the Newton steps, and the mesh edges that pierce
 another layer of the garment (`layer_crossings`, goal 0); for a pleated garment, the fold
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -37,17 +40,21 @@ GARMENTS = {"skirt": "skirt", "shirt": "shirt", "dress": "dress", "pleated_skirt
             "gc_pencil_dress": str(DATA / "dress_pencil_specification.json")}
 
 
-def sew(name: str, pattern: str, resolution: float, self_collision: float | None = None) -> dict:
+def sew(name: str, pattern: str, resolution: float, self_collision: float | None = None,
+        coarse: float | None = None) -> dict:
     from clothjax.garment import Mannequin
 
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
         layers = [] if self_collision is None else ["--self-collision", str(self_collision)]
+        layers += [] if coarse is None else ["--coarse", str(coarse)]
+        # an empty compiled-program cache: the time includes every compilation
+        env = {**os.environ, "CLOTHJAX_CACHE": str(Path(out) / "compiled")}
         proc = subprocess.run([sys.executable, "-m", "clothjax.cli", "garment", pattern, "--resolution",
-                               str(resolution), "--out", out, *layers], capture_output=True, text=True)
+                               str(resolution), "--out", out, *layers], capture_output=True, text=True, env=env)
         wall = time.perf_counter() - start
         record = {"garment": name, "resolution_m": resolution, "self_collision_m": self_collision,
-                  "wall_s": round(wall, 1), "exit": proc.returncode}
+                  "coarse_m": coarse, "wall_s": round(wall, 1), "exit": proc.returncode}
         if proc.returncode != 0:
             record["error"] = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
             return record
@@ -57,7 +64,8 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
             solver = {k.split("/", 1)[1]: f.attrs[k] for k in f.attrs if k.startswith("solver/")}
     depth = -np.asarray(Mannequin.make().signed_distance(jnp.asarray(x)))
     gaps = np.linalg.norm(x[seams[:, 0]] - x[seams[:, 1]], axis=1)
-    record.update(particles=len(x), newton_steps=int(solver["newton_steps"]), solve_s=round(float(solver["seconds"]), 1),
+    record.update(particles=len(x), newton_steps=int(solver["newton_steps"]),
+                  coarse_newton_steps=int(solver["coarse_newton_steps"]), solve_s=round(float(solver["seconds"]), 1),
                   largest_seam_gap_mm=round(1e3 * float(gaps.max()), 2),
                   inside_2mm_percent=round(100 * float(np.mean(depth > 2e-3)), 3),
                   deepest_mm=round(1e3 * float(depth.max()), 2), layer_crossings=int(solver["layer_crossings"]),
@@ -84,9 +92,11 @@ def main():
     p.add_argument("--resolution", type=float, default=0.01)
     p.add_argument("--only", nargs="*", choices=list(GARMENTS))
     p.add_argument("--self-collision", type=float, metavar="THICKNESS", help="keep the layers this far apart, m")
+    p.add_argument("--coarse", type=float, metavar="SPACING",
+                   help="`clothjax garment --coarse` (default: the command's; 0 sews the fine mesh from flat)")
     args = p.parse_args()
     for name in args.only or GARMENTS:
-        print(json.dumps(sew(name, GARMENTS[name], args.resolution, args.self_collision)), flush=True)
+        print(json.dumps(sew(name, GARMENTS[name], args.resolution, args.self_collision, args.coarse)), flush=True)
 
 
 if __name__ == "__main__":

@@ -134,6 +134,9 @@ def _parser() -> argparse.ArgumentParser:
                          help="Newton steps at most in each settle (default 3000)")
     garment.add_argument("--seam-tolerance", type=float, default=None,
                          help="widest seam gap to leave, m: wider ones are tightened (default 0.001)")
+    garment.add_argument("--coarse", type=number, default=None, metavar="SPACING",
+                         help="sew on a mesh this coarse first, m (default 0.02, used at --resolution 0.01 "
+                              "or finer); 0 sews the fine mesh from flat")
     garment.add_argument("--self-collision", type=number, default=None, metavar="THICKNESS",
                          help="keep the garment's layers this far apart, m (e.g. 0.002); default: no self-collision")
     garment.set_defaults(handler=_cmd_garment)
@@ -337,6 +340,9 @@ def _cmd_garment(args):
     if args.self_collision is not None and not 0 < args.self_collision < args.resolution:
         raise UsageError(f"--self-collision must be a positive thickness below the resolution, m, got "
                          f"{args.self_collision}")
+    coarse = garment.COARSE_SPACING if args.coarse is None else args.coarse
+    if not (coarse == 0 or GARMENT_RESOLUTION[0] <= coarse <= GARMENT_RESOLUTION[1]):
+        raise UsageError(f"--coarse must be 0 (none) or {lo}–{hi} m, got {args.coarse}")
     if args.pattern in garment.SHIPPED:
         pattern = garment.shipped(args.pattern)
     elif Path(args.pattern).suffix.lower() == ".json":
@@ -351,11 +357,14 @@ def _cmd_garment(args):
           f"{describe(fabric)}", file=sys.stderr)
     progress = Progress(pattern.name)
     sewn = garment.sew(pattern, fabric, body=body, resolution=args.resolution, max_steps=args.max_steps,
-                       seam_tolerance=tolerance, self_collision=args.self_collision, progress=progress)
+                       seam_tolerance=tolerance, self_collision=args.self_collision, coarse=coarse or None,
+                       progress=progress)
     progress.done(sewn)
     paths = sewn.save(out)
     r = sewn.report()
-    print(f"{pattern.name}: {r['particles']} particles, {r['newton_steps']} Newton steps in {r['seconds']:.0f} s; "
+    coarse_steps = f" (and {r['coarse_newton_steps']} on the coarse mesh)" if r["coarse_newton_steps"] else ""
+    print(f"{pattern.name}: {r['particles']} particles, {r['newton_steps']} Newton steps{coarse_steps} in "
+          f"{r['seconds']:.0f} s; "
           f"largest seam gap {1e3 * r['largest_seam_gap_m']:.1f} mm; {100 * r['inside_2mm_fraction']:.2f} % of "
           f"particles more than 2 mm inside the body; {r['layer_crossings']} edges through another layer; "
           f"wrote {', '.join(str(p) for p in paths)}")

@@ -129,11 +129,19 @@ def interpolation(cloth: Cloth, points: Float[np.ndarray, "M 2"]) -> tuple[np.nd
     f(points) = Σ_k weights[:, k] f[indices[:, k]]. Points outside the mesh (e.g. on a
     finer polygon of the same curved rim) extrapolate from the nearest triangle.
     """
+    return barycentric(cloth.uv, cloth.faces, points)
+
+
+def barycentric(uv: Float[np.ndarray, "N 2"], faces: Int[np.ndarray, "F 3"],
+                points: Float[np.ndarray, "M 2"]) -> tuple[np.ndarray, np.ndarray]:
+    """`interpolation` over the triangles `faces` of the particles `uv` only (any subset of
+    a mesh's faces: the returned indices are into `uv`)."""
     from scipy.spatial import cKDTree
 
     points = np.asarray(points, float)
-    tri = cloth.uv[cloth.faces]  # (F, 3, 2)
-    k = min(12, len(cloth.faces))
+    faces = np.asarray(faces)
+    tri = uv[faces]  # (F, 3, 2)
+    k = min(12, len(faces))
     _, near = cKDTree(tri.mean(1)).query(points, k=k)
     near = near.reshape(len(points), k)
     a, b, c = (tri[near, i] for i in range(3))
@@ -145,7 +153,7 @@ def interpolation(cloth: Cloth, points: Float[np.ndarray, "M 2"]) -> tuple[np.nd
     weights = np.stack([1 - l1 - l2, l1, l2], -1)  # (M, k, 3)
     best = np.argmax(weights.min(-1), axis=1)  # the containing triangle, or the least outside
     rows = np.arange(len(points))
-    return cloth.faces[near[rows, best]], weights[rows, best]
+    return faces[near[rows, best]], weights[rows, best]
 
 
 def _signed_area2(uv, faces):

@@ -96,6 +96,8 @@ def test_unknown_shipped_garment():
     (["garment", "skirt", "--out", "{d}", "--bend=-1"], "Fabric.bend must be positive"),
     (["garment", "skirt", "--out", "{d}", "--seam-tolerance", "0.02"], "--seam-tolerance must be a positive length"),
     (["garment", "skirt", "--out", "{d}", "--self-collision", "0"], "--self-collision must be a positive thickness"),
+    (["garment", "skirt", "--out", "{d}", "--coarse", "-0.03"], "--coarse must be 0 (none) or"),
+    (["garment", "skirt", "--out", "{d}", "--coarse", "nan"], "--coarse must be 0 (none) or"),
     (["garment", "skirt", "--out", "{d}", "--self-collision", "nan"], "--self-collision must be a positive thickness"),
 ])
 def test_garment_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match):
@@ -202,3 +204,25 @@ def test_coarse_meshes_of_thin_panel_strips_get_exact_bending_stencils():
 def test_sewing_refuses_a_seam_tolerance_that_is_not_a_length():
     with pytest.raises(ValueError, match="seam tolerance must be a positive length"):
         G.sew(G.shipped("skirt"), cj.named_fabrics()["cotton"], seam_tolerance=0.0)
+
+
+@pytest.mark.slow
+def test_a_garment_sewn_on_a_coarse_mesh_first_settles_sewn_on_the_fine_one():
+    """`sew(coarse=)`: the skirt sewn at 6 cm, carried onto the 3 cm mesh and settled there
+    starts the fine solve sewn: it converges with its seams closed and nothing inside the
+    body, and the fine solve takes fewer Newton steps than sewing the 3 cm mesh from flat."""
+    cotton = cj.named_fabrics()["cotton"]
+    direct = G.sew(G.shipped("skirt"), cotton, resolution=0.03)
+    sewn = G.sew(G.shipped("skirt"), cotton, resolution=0.03, coarse=0.06)
+    report = sewn.report()
+    assert report["converged"] and np.all(np.isfinite(sewn.positions))
+    assert report["coarse_newton_steps"] > 0 and direct.report()["coarse_newton_steps"] == 0
+    assert report["newton_steps"] < direct.report()["newton_steps"]
+    assert report["largest_seam_gap_m"] <= G.SEAM_TOLERANCE
+    assert report["inside_2mm_fraction"] < 1e-3
+    assert sewn.mesh.n_particles == direct.mesh.n_particles
+
+
+def test_sewing_refuses_a_coarse_spacing_that_is_not_a_length():
+    with pytest.raises(ValueError, match="coarse spacing must be a positive length"):
+        G.sew(G.shipped("skirt"), cj.named_fabrics()["cotton"], coarse=-0.03)

@@ -210,3 +210,25 @@ def test_the_gradient_through_a_pleated_drape_sees_the_creases():
         fd = (width(bend + step, 1000) - width(bend - step, 1000)) / (2 * step[k])
         assert float(grad[k]) == pytest.approx(float(fd), rel=0.02, abs=1e-3 * float(jnp.abs(grad).max()))
     assert float(grad[0]) < 0  # stiffer creases (the warp across vertical folds) hold the pleats closer
+
+
+def test_a_coarse_drape_carries_onto_a_finer_mesh_layer_by_layer():
+    """`meshing.transfer` places each fine particle at its material point in the coarse
+    mesh's piece of cloth it was meshed in: the folded placement (each layer a rigid
+    motion of the flat panel) carries over exactly, though the layers share the fold
+    lines' material coordinates. A transfer to the same mesh changes nothing."""
+    pattern = G.Pattern({"p": pleated(), "q": rectangle(rotation=HANGING, translation=(0, 0.3, 0.5))})
+    coarse, fine = G.mesh_pattern(pattern, 0.04), G.mesh_pattern(pattern, 0.015)
+    pc, pf = G.pieces(coarse), G.pieces(fine)
+    assert len(np.unique(pf)) == 6  # five layers of the pleated panel, one plain panel
+    np.testing.assert_allclose(G.transfer(coarse, coarse.positions, fine), fine.positions, atol=1e-12)
+    # each layer moved by its own rigid shift: the points of a fold line follow their own layer
+    centre = lambda m, p: {q: (m.panel[p == q][0], m.cloth.uv[p == q].mean(0)) for q in np.unique(p)}  # noqa: E731
+    cc, cf = centre(coarse, pc), centre(fine, pf)
+    match = {q: min((r for r in cc if cc[r][0] == panel), key=lambda r: np.linalg.norm(cc[r][1] - c))
+             for q, (panel, c) in cf.items()}
+    shift = np.random.default_rng(1).normal(scale=0.05, size=(pc.max() + 1, 3))
+    np.testing.assert_allclose(G.transfer(coarse, coarse.positions + shift[pc], fine),
+                               fine.positions + shift[[match[q] for q in pf]], atol=1e-12)
+    x = np.random.default_rng(0).normal(size=coarse.positions.shape)
+    np.testing.assert_allclose(G.transfer(coarse, x, coarse), x, atol=1e-12)

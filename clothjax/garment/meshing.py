@@ -58,6 +58,51 @@ class GarmentMesh:
         return np.linalg.norm(x[self.seams[:, 1]] - x[self.seams[:, 0]], axis=1)
 
 
+def pieces(mesh: GarmentMesh) -> np.ndarray:
+    """(N,) the piece of cloth each particle belongs to: the connected parts of the mesh's
+    triangles (a panel, or one layer of a pleated panel between its fold lines)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = np.asarray(mesh.cloth.faces)
+    rows, cols = f[:, [0, 1, 2]].ravel(), f[:, [1, 2, 0]].ravel()
+    n = mesh.n_particles
+    return connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)), directed=False)[1]
+
+
+def transfer(coarse: GarmentMesh, positions: np.ndarray, fine: GarmentMesh) -> np.ndarray:
+    """(N_fine, 3) positions of `fine` interpolated from `positions` (N_coarse, 3) of
+    `coarse`, another meshing of the same pattern: each fine particle takes the place of
+    its material point (u, v) in the coarse triangle of the same piece of cloth that holds
+    it (or the nearest), so a garment sewn on a coarse mesh starts the fine solve sewn.
+
+    Pieces, not panels, because a pleated panel's layers share their material
+    coordinates along each fold line: a point there belongs to the layer it was meshed in."""
+    from ..mesh import barycentric
+
+    positions = np.asarray(positions, float)
+    uv_c, uv_f = np.asarray(coarse.cloth.uv), np.asarray(fine.cloth.uv)
+    faces_c, faces_f = np.asarray(coarse.cloth.faces), np.asarray(fine.cloth.faces)
+    piece_c, piece_f = pieces(coarse), pieces(fine)
+    face_piece_c, face_piece_f = piece_c[faces_c[:, 0]], piece_f[faces_f[:, 0]]
+    out = np.empty((fine.n_particles, 3))
+    for q in np.unique(piece_f):
+        panel = fine.panel[piece_f == q][0]
+        centroids = uv_f[faces_f[face_piece_f == q]].mean(1)
+        best, inside = None, -1
+        for r in np.unique(piece_c[coarse.panel == panel]):
+            _, w = barycentric(uv_c, faces_c[face_piece_c == r], centroids)
+            count = int((w.min(1) > -1e-6).sum())
+            if count > inside:
+                best, inside = r, count
+        if best is None:
+            raise PatternError(f"panel {fine.panel_names[panel]!r} has no piece in the coarse mesh to start from")
+        members = np.flatnonzero(piece_f == q)
+        index, w = barycentric(uv_c, faces_c[face_piece_c == best], uv_f[members])
+        out[members] = np.einsum("mk,mkc->mc", w, positions[index])
+    return out
+
+
 def _segments(length: float, spacing: float) -> int:
     return max(1, int(math.ceil(length / spacing - 1e-9)))
 

@@ -22,7 +22,7 @@ from ..collision import crossings
 from ..elements import Springs
 from ..fabric import GRAVITY
 from ..scene import Scene
-from .meshing import GarmentMesh, mesh_pattern
+from .meshing import GarmentMesh, mesh_pattern, transfer
 from .pattern import Pattern
 
 SEAM_STIFFNESS = 3e4
@@ -42,6 +42,18 @@ tight after the fabric has found its place."""
 
 SEAM_STIFFENING = 10.0
 SEAM_ROUNDS = 2
+
+COARSE_SPACING = 0.02
+"""Spacing (m) a garment is sewn at first when it is to be draped at half that or finer
+(`sew`'s `coarse`). Most Newton steps of sewing go to drawing the panels together and
+forming the folds; on a 2 cm mesh a step costs about a tenth of a 1 cm step, and the 1 cm
+solve that starts from the sewn coarse garment takes 40–60 % of the steps of sewing it from
+flat. Measured on the shipped garments at 1 cm (`benchmarks/garments.py`: a new process
+on an empty compiled-program cache each; Newton steps coarse + fine): skirt 168 s (261 +
+181) against 295 s (414) from flat, shirt 183 s (223 + 158) against 209 s (263), dress
+232 s (198 + 180) against 258 s (289), with the same or smaller seam gaps. A 3 cm start
+was quicker for the skirt and shirt but slower for the dress (its bodice's narrow strips
+are one triangle wide there)."""
 
 MAX_MOVE = 0.01
 """Default farthest move of a particle in one Newton step while sewing, m: less than half
@@ -95,7 +107,9 @@ class SewnGarment:
         positions: (N, 3) the settled particles, m (z up).
         fabric: the fabric it was sewn in.
         body: the body's collider; body_vertices (V, 3) m and body_faces (F, 3): its skin.
-        steps, residual, converged: the solver's statistics (residual: largest force, N).
+        steps, residual, converged: the solver's statistics on `mesh` (residual: largest
+            force, N).
+        coarse_steps: Newton steps of the coarse mesh's sewing first (`sew`'s `coarse`), or 0.
         seconds: wall time of meshing, compiling and solving, s.
         seam_stiffness: the seams' stiffness at the end of sewing, N/m² (see `SEAM_TOLERANCE`).
     """
@@ -112,6 +126,7 @@ class SewnGarment:
     converged: bool
     seconds: float
     seam_stiffness: float = SEAM_STIFFNESS
+    coarse_steps: int = 0
 
     def seam_gaps(self) -> np.ndarray:
         """(S,) distance between the two particles of each seam pair, m."""
@@ -137,7 +152,8 @@ class SewnGarment:
         return {"particles": int(self.mesh.n_particles), "largest_seam_gap_m": float(gaps.max()) if len(gaps) else 0.0,
                 "inside_2mm_fraction": float(np.mean(self.depth_inside() > 2e-3)),
                 "layer_crossings": self.layer_crossings(),
-                "newton_steps": int(self.steps), "converged": bool(self.converged), "seconds": float(self.seconds),
+                "newton_steps": int(self.steps), "coarse_newton_steps": int(self.coarse_steps),
+                "converged": bool(self.converged), "seconds": float(self.seconds),
                 "seam_stiffness_N_per_m2": float(self.seam_stiffness)}
 
     def save(self, folder: str | os.PathLike) -> list[Path]:
@@ -183,12 +199,13 @@ class SewnGarment:
 
 def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_stiffness: float = SEAM_STIFFNESS,
         seam_tolerance: float = SEAM_TOLERANCE, max_steps: int = 3000, max_move: float | None = MAX_MOVE,
-        self_collision: float | None = None, progress=None) -> SewnGarment:
+        self_collision: float | None = None, coarse: float | None = COARSE_SPACING, progress=None) -> SewnGarment:
     """Sew a pattern onto a body and drape it: the seed paper's 2D → 3D step in one solve.
 
     The panels start flat where the pattern places them; the seams' zero-length springs
     pull them together around the body while gravity and the body's contact act, and the
-    garment settles (`clothjax.settle`) into its static drape.
+    garment settles (`clothjax.settle`) into its static drape. At 1 cm and finer this is
+    done on a `coarse` mesh first, and the fine mesh settles from that drape.
 
     Args:
         pattern: the sewing pattern (e.g. `read_garmentcode(...)` or `library.shipped(...)`).
@@ -205,30 +222,66 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         self_collision: the fabric's thickness (m) to keep the garment's layers apart by
             (`clothjax.SelfCollision`, its candidates reaching 2 × max_move beyond it), or
             None for none.
+        coarse: a coarser spacing (m) to sew at first (`COARSE_SPACING`), or None: the
+            garment is sewn, tightened and draped on that mesh, carried onto the
+            `resolution` mesh (`meshing.transfer`) and settled there with the tightened
+            seams, so the fine solve starts sewn. Used only where it is at least 2 ×
+            `resolution` (a mesh less than twice as coarse saves less than its compile).
         progress: optional callback(step, residual_N, energy_J, damping).
 
     Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
     change) if the solve diverges or does not settle."""
     import time
 
-    from ..solve import settle
-
     if not (np.isfinite(seam_tolerance) and seam_tolerance > 0):
         raise ValueError(f"seam tolerance must be a positive length in metres, got {seam_tolerance}")
+    if coarse is not None and not (np.isfinite(coarse) and coarse > 0):
+        raise ValueError(f"the coarse spacing must be a positive length in metres, got {coarse}")
     start = time.perf_counter()
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution)
+    options = dict(seam_stiffness=seam_stiffness, max_steps=max_steps, max_move=max_move,
+                   self_collision=self_collision, progress=progress)
+    x0, coarse_steps, tightened = None, 0, 0
+    if coarse is not None and coarse >= 2.0 * resolution:
+        # the coarse garment is sewn tight, and the fine one starts at that stiffness: it
+        # starts sewn, so the stiff seams pull it nowhere
+        mesh_c = mesh_pattern(pattern, coarse)
+        xc, coarse_steps, _, tightened = _settle_sewn(mesh_c, fabric, collider, None, seam_tolerance=seam_tolerance,
+                                                      **options)
+        x0 = transfer(mesh_c, xc, mesh)
+    x, steps, eq, tightening = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened,
+                                            seam_tolerance=seam_tolerance, **options)
+    return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
+                       np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
+                       time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps)
+
+
+def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: float, max_steps: int, max_move,
+                 self_collision, progress, seam_tolerance: float, tightened: int = 0):
+    """Sew `mesh` from `x0` (default: its panels' placement) with seams and contact
+    already `tightened` times stiffened: one settle, then tightenings (`SEAM_TOLERANCE`)
+    up to `SEAM_ROUNDS` in all. Returns (positions, Newton steps, the last `Equilibrium`,
+    tightenings done in all)."""
+    from ..solve import settle
+
     layers = {} if self_collision is None else dict(
         self_collision=self_collision, self_collision_margin=2.0 * (max_move or MAX_MOVE))
     scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness, **layers)
-    x, steps = scene.positions, 0
-    for tightening in range(SEAM_ROUNDS + 1):
-        if tightening:
-            # The body's contact stiffens with the seams: a tighter seam pulls the garment
-            # harder against the body (parts of the dress sank 4 mm into it with the contact
-            # left as it was). Same arrays and arguments, so the same compiled solve.
-            scene = eqx.tree_at(lambda s: s.springs.stiffness, scene, SEAM_STIFFENING * scene.springs.stiffness)
-            scene = eqx.tree_at(lambda s: s.contact.stiffness, scene, SEAM_STIFFENING * scene.contact.stiffness)
+
+    def stiffen(scene):
+        # The body's contact stiffens with the seams: a tighter seam pulls the garment
+        # harder against the body (parts of the dress sank 4 mm into it with the contact
+        # left as it was). Same arrays and arguments, so the same compiled solve.
+        scene = eqx.tree_at(lambda s: s.springs.stiffness, scene, SEAM_STIFFENING * scene.springs.stiffness)
+        return eqx.tree_at(lambda s: s.contact.stiffness, scene, SEAM_STIFFENING * scene.contact.stiffness)
+
+    for _ in range(tightened):
+        scene = stiffen(scene)
+    x, steps = (scene.positions if x0 is None else x0), 0
+    for tightening in range(tightened, SEAM_ROUNDS + 1):
+        if tightening > tightened:
+            scene = stiffen(scene)
         eq = settle(scene, fabric, x, max_steps=max_steps, throw=False, progress=progress, max_move=max_move)
         x, steps = eq.positions, steps + int(eq.steps)
         if not np.all(np.isfinite(np.asarray(x))):
@@ -240,6 +293,4 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
                                "panels are placed around the body")
         if not len(mesh.seams) or mesh.seam_gaps(np.asarray(x)).max() <= seam_tolerance:
             break
-    return SewnGarment(pattern.name, mesh, np.asarray(x), fabric, collider, np.asarray(skin.vertices),
-                       np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
-                       time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening)
+    return np.asarray(x), steps, eq, tightening
