@@ -226,3 +226,25 @@ def test_a_garment_sewn_on_a_coarse_mesh_first_settles_sewn_on_the_fine_one():
 def test_sewing_refuses_a_coarse_spacing_that_is_not_a_length():
     with pytest.raises(ValueError, match="coarse spacing must be a positive length"):
         G.sew(G.shipped("skirt"), cj.named_fabrics()["cotton"], coarse=-0.03)
+
+
+@pytest.mark.slow
+def test_a_pattern_that_cannot_be_meshed_coarse_is_sewn_from_flat(monkeypatch):
+    """Where the coarse mesh cannot be made (a part narrower than its spacing), `sew`
+    sews the fine mesh from flat: the same garment as with no coarse start, to the bit."""
+    import importlib
+
+    sewing = importlib.import_module("clothjax.garment.sew")  # the module (the package exports the function)
+    real = sewing.mesh_pattern
+
+    def coarse_fails(pattern, spacing, **kw):
+        if spacing == 0.06:
+            raise G.PatternError("panel 'front': a strip narrower than the spacing")
+        return real(pattern, spacing, **kw)
+
+    cotton = cj.named_fabrics()["cotton"]
+    direct = G.sew(G.shipped("skirt"), cotton, resolution=0.03, coarse=None)
+    monkeypatch.setattr(sewing, "mesh_pattern", coarse_fails)
+    fallback = G.sew(G.shipped("skirt"), cotton, resolution=0.03, coarse=0.06)
+    assert fallback.coarse_steps == 0 and fallback.steps == direct.steps
+    np.testing.assert_array_equal(fallback.positions, direct.positions)

@@ -23,7 +23,7 @@ from ..elements import Springs
 from ..fabric import GRAVITY
 from ..scene import Scene
 from .meshing import GarmentMesh, mesh_pattern, transfer
-from .pattern import Pattern
+from .pattern import Pattern, PatternError
 
 SEAM_STIFFNESS = 3e4
 """Default seam stiffness, N/m²: a 1 cm stretch of seam pulls with 3 N per 1 cm of gap (far
@@ -226,7 +226,8 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
             garment is sewn, tightened and draped on that mesh, carried onto the
             `resolution` mesh (`meshing.transfer`) and settled there with the tightened
             seams, so the fine solve starts sewn. Used only where it is at least 2 ×
-            `resolution` (a mesh less than twice as coarse saves less than its compile).
+            `resolution` (a mesh less than twice as coarse saves less than its compile)
+            and the pattern can be meshed at it (else the fine mesh is sewn from flat).
         progress: optional callback(step, residual_N, energy_J, damping).
 
     Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
@@ -243,10 +244,15 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     options = dict(seam_stiffness=seam_stiffness, max_steps=max_steps, max_move=max_move,
                    self_collision=self_collision, progress=progress)
     x0, coarse_steps, tightened = None, 0, 0
+    mesh_c = None
     if coarse is not None and coarse >= 2.0 * resolution:
+        try:
+            mesh_c = mesh_pattern(pattern, coarse)
+        except PatternError:
+            pass  # a part narrower than the coarse spacing: the fine mesh is sewn from flat
+    if mesh_c is not None:
         # the coarse garment is sewn tight, and the fine one starts at that stiffness: it
         # starts sewn, so the stiff seams pull it nowhere
-        mesh_c = mesh_pattern(pattern, coarse)
         xc, coarse_steps, _, tightened = _settle_sewn(mesh_c, fabric, collider, None, seam_tolerance=seam_tolerance,
                                                       **options)
         x0 = transfer(mesh_c, xc, mesh)
