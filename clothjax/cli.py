@@ -341,7 +341,7 @@ def _cmd_garment(args):
         raise UsageError(f"--self-collision must be a positive thickness below the resolution, m, got "
                          f"{args.self_collision}")
     coarse = garment.COARSE_SPACING if args.coarse is None else args.coarse
-    if not (coarse == 0 or GARMENT_RESOLUTION[0] <= coarse <= GARMENT_RESOLUTION[1]):
+    if not (coarse == 0 or lo <= coarse <= hi):
         raise UsageError(f"--coarse must be 0 (none) or {lo}–{hi} m, got {args.coarse}")
     if args.pattern in garment.SHIPPED:
         pattern = garment.shipped(args.pattern)

@@ -65,10 +65,14 @@ def collapse(ratio: np.ndarray, dc: np.ndarray) -> float:
 
 def _size_summary(d: float, c, dc, nodes) -> dict:
     """One specimen size's drapes (arrays over its drapes)."""
-    spread_density = [float(np.ptp(dc[np.isclose(c, ci)])) for ci in np.unique(c)]
-    # the same, among drapes of one bending length that also have the same node count
-    same_nodes = [float(np.ptp(dc[np.isclose(c, ci) & (nodes == n)])) for ci in np.unique(c)
-                  for n in np.unique(nodes[np.isclose(c, ci)]) if (np.isclose(c, ci) & (nodes == n)).sum() > 1]
+    spread_density, same_nodes = [], []
+    for ci in np.unique(c):
+        at = np.isclose(c, ci)
+        spread_density.append(float(np.ptp(dc[at])))
+        for n in np.unique(nodes[at]):  # the same, among drapes that also have one node count
+            group = at & (nodes == n)
+            if group.sum() > 1:
+                same_nodes.append(float(np.ptp(dc[group])))
     return {"specimen_diameter": float(d), "drapes": int(len(dc)),
             "dc_range": [float(dc.min()), float(dc.max())],
             "nodes_range": [int(nodes.min()), int(nodes.max())],
@@ -93,11 +97,11 @@ def analyse(r: dict, control: dict | None = None) -> dict:
         m = D == d
         out["sizes"].append(_size_summary(d, c[m], dc[m], nodes[m]))
     if control is not None:
-        _, Dk, ck, _, _, dck, nodesk = _done(control)
+        _, Dk, ck, rhok, _, dck, nodesk = _done(control)
         if len(np.unique(Dk)) != 1:
             raise SystemExit("drape_atlas: the control sweep must have one specimen size")
         out["control"] = _size_summary(Dk[0], ck, dck, nodesk)
-        out["control_arrays"] = {"c": ck.tolist(), "rho": _done(control)[3].tolist(), "dc": dck.tolist()}
+        out["control_arrays"] = {"c": ck.tolist(), "rho": rhok.tolist(), "dc": dck.tolist()}
     R, rs = D / 2, support / 2
     out["collapse_rms_R_over_c"] = collapse(R / c, dc)
     out["collapse_rms_overhang_over_c"] = collapse((R - rs) / c, dc)

@@ -241,10 +241,9 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     start = time.perf_counter()
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution)
-    options = dict(seam_stiffness=seam_stiffness, max_steps=max_steps, max_move=max_move,
-                   self_collision=self_collision, progress=progress)
-    x0, coarse_steps, tightened = None, 0, 0
-    mesh_c = None
+    options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
+                   max_move=max_move, self_collision=self_collision, progress=progress)
+    mesh_c, x0, coarse_steps, tightened = None, None, 0, 0
     if coarse is not None and coarse >= 2.0 * resolution:
         try:
             mesh_c = mesh_pattern(pattern, coarse)
@@ -253,11 +252,9 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     if mesh_c is not None:
         # the coarse garment is sewn tight, and the fine one starts at that stiffness: it
         # starts sewn, so the stiff seams pull it nowhere
-        xc, coarse_steps, _, tightened = _settle_sewn(mesh_c, fabric, collider, None, seam_tolerance=seam_tolerance,
-                                                      **options)
+        xc, coarse_steps, _, tightened = _settle_sewn(mesh_c, fabric, collider, None, **options)
         x0 = transfer(mesh_c, xc, mesh)
-    x, steps, eq, tightening = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened,
-                                            seam_tolerance=seam_tolerance, **options)
+    x, steps, eq, tightening = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened, **options)
     return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
                        time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps)
