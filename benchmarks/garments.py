@@ -15,8 +15,9 @@ another layer of the garment (`layer_crossings`, goal 0); for a pleated garment,
 angles of its creases (0/10/50/90th percentiles of |θ|, degrees; pressed: 180). `--self-collision THICKNESS` sews
 with the layers kept that far apart (`clothjax garment --self-collision`).
 
-Garments: the shipped skirt, shirt, dress and pleated skirt, and GarmentCode's own flare skirt and
-pencil dress (`tests/data/garmentcode/`, unmodified copies from its repository).
+Garments: the shipped skirt, shirt, dress and pleated skirt, and GarmentCode's own flare skirt,
+pencil dress, shirt, hoodie and jumpsuit (`tests/data/garmentcode/`, unmodified copies from its
+repository).
 """
 
 from __future__ import annotations
@@ -37,7 +38,10 @@ import numpy as np
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "garmentcode"
 GARMENTS = {"skirt": "skirt", "shirt": "shirt", "dress": "dress", "pleated_skirt": "pleated_skirt",
             "gc_flare_skirt": str(DATA / "flare_skirt_specification.json"),
-            "gc_pencil_dress": str(DATA / "dress_pencil_specification.json")}
+            "gc_pencil_dress": str(DATA / "dress_pencil_specification.json"),
+            "gc_shirt": str(DATA / "shirt_mean_specification.json"),
+            "gc_hoodie": str(DATA / "hoody_mean_specification.json"),
+            "gc_jumpsuit": str(DATA / "js_mean_all_specification.json")}
 
 
 def sew(name: str, pattern: str, resolution: float, self_collision: float | None = None,

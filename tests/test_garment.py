@@ -92,6 +92,34 @@ def test_reads_curves_darts_and_right_wrong_stitches():
     np.testing.assert_allclose(dress.panels["right_ftorso"].edges[1].control, s + x * d + y * np.array([-d[1], d[0]]))
 
 
+def test_reads_garmentcodes_shirt_hoodie_and_jumpsuit():
+    """Three more of GarmentCode's own files, as they are: every stitch found, each panel
+    placed where the file puts it (y-up cm → z-up m), every seam meshed with matched pairs."""
+    shirt, hoodie, jumpsuit = (G.read_garmentcode(DATA / f"{name}_specification.json")
+                               for name in ("shirt_mean", "hoody_mean", "js_mean_all"))
+    assert (len(shirt.panels), len(shirt.stitches), len(shirt.darts)) == (8, 18, 0)
+    assert (len(hoodie.panels), len(hoodie.stitches)) == (6, 12)
+    assert (len(jumpsuit.panels), len(jumpsuit.stitches)) == (12, 57)
+    assert len(jumpsuit.darts) == 12  # same-panel stitches: the trousers' and bodice's darts
+    assert any(isinstance(e, G.Arc) for panel in hoodie.panels.values() for e in panel.edges)
+
+    def centre(pattern, name):
+        panel = pattern.panels[name]
+        return panel.place(panel.outline()).mean(0)
+
+    assert centre(hoodie, "left_hood")[2] > centre(hoodie, "left_ftorso")[2] + 0.2
+    assert centre(jumpsuit, "pant_f_l")[2] < centre(jumpsuit, "left_ftorso")[2] - 0.4
+    # the front faces −y, the wearer's left is +x, and the sleeves hang out along the arms
+    assert centre(shirt, "left_ftorso")[1] < 0 < centre(shirt, "left_btorso")[1]
+    assert centre(shirt, "left_sleeve_f")[0] > 0.25 > centre(shirt, "left_ftorso")[0] > 0
+    assert centre(shirt, "right_sleeve_f")[0] < -0.25
+    for pattern in (shirt, hoodie, jumpsuit):
+        m = G.mesh_pattern(pattern, 0.03)
+        assert set(np.unique(m.stitch[m.stitch >= 0])) == set(range(len(pattern.stitches)))
+        # a pair's particles start on their own panels' edges, at matching arc lengths
+        assert np.all(m.panel[m.seams[:, 0]] >= 0) and np.all(m.seam_length > 0)
+
+
 def test_garmentcode_round_trip(tmp_path):
     p = G.read_garmentcode(DATA / "dress_pencil_specification.json")
     turn = np.array([[0.0, -1.0, 0.0], [0.6, 0.0, -0.8], [0.8, 0.0, 0.6]])  # about two axes at once
