@@ -116,8 +116,12 @@ def test_reads_garmentcodes_shirt_hoodie_and_jumpsuit():
     for pattern in (shirt, hoodie, jumpsuit):
         m = G.mesh_pattern(pattern, 0.03)
         assert set(np.unique(m.stitch[m.stitch >= 0])) == set(range(len(pattern.stitches)))
-        # a pair's particles start on their own panels' edges, at matching arc lengths
-        assert np.all(m.panel[m.seams[:, 0]] >= 0) and np.all(m.seam_length > 0)
+        # each pair joins a particle of each of the two panels its stitch names
+        sewn = m.stitch >= 0
+        names = np.asarray(m.panel_names)
+        sides = np.array([[st.a.panel, st.b.panel] for st in pattern.stitches])[m.stitch[sewn]]
+        ends = names[m.panel[m.seams[sewn]]]
+        assert np.all((ends == sides).all(1) | (ends == sides[:, ::-1]).all(1)) and np.all(m.seam_length > 0)
 
 
 def test_garmentcode_round_trip(tmp_path):
