@@ -87,7 +87,8 @@ def transfer(coarse: GarmentMesh, positions: np.ndarray, fine: GarmentMesh) -> n
     face_piece_c, face_piece_f = piece_c[faces_c[:, 0]], piece_f[faces_f[:, 0]]
     out = np.empty((fine.n_particles, 3))
     for q in np.unique(piece_f):
-        panel = fine.panel[piece_f == q][0]
+        members = np.flatnonzero(piece_f == q)
+        panel = fine.panel[members[0]]
         centroids = uv_f[faces_f[face_piece_f == q]].mean(1)
         best, inside = None, -1
         for r in np.unique(piece_c[coarse.panel == panel]):
@@ -97,7 +98,6 @@ def transfer(coarse: GarmentMesh, positions: np.ndarray, fine: GarmentMesh) -> n
                 best, inside = r, count
         if best is None:
             raise PatternError(f"panel {fine.panel_names[panel]!r} has no piece in the coarse mesh to start from")
-        members = np.flatnonzero(piece_f == q)
         index, w = barycentric(uv_c, faces_c[face_piece_c == best], uv_f[members])
         out[members] = np.einsum("mk,mkc->mc", w, positions[index])
     return out
