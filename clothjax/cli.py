@@ -43,6 +43,24 @@ def floats(text: str) -> float | tuple[float, float]:
     raise argparse.ArgumentTypeError(f"expected a number or warp,weft pair, got {text!r}")
 
 
+MANNEQUIN_MEASUREMENTS = ("height", "bust", "waist", "hips", "thigh", "arm_pose_angle")
+
+
+def measurements(text: str) -> dict[str, float]:
+    """`name=value,...` of the mannequin's measurements."""
+    out = {}
+    for item in filter(None, text.split(",")):
+        name, sep, value = item.partition("=")
+        if not sep or name.strip() not in MANNEQUIN_MEASUREMENTS:
+            raise argparse.ArgumentTypeError(
+                f"expected NAME=VALUE with NAME one of {', '.join(MANNEQUIN_MEASUREMENTS)}, got {item!r}")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number for {name.strip()}, got {value!r}") from None
+    return out
+
+
 def number(text: str) -> float:
     try:
         return float(text)
@@ -128,6 +146,10 @@ def _parser() -> argparse.ArgumentParser:
     garment.add_argument("--body-units", choices=["m", "cm", "mm"], default="m", help="the body file's length unit")
     garment.add_argument("--body-up", choices=["y", "z"], default="y",
                          help="the body file's up axis (default y, as GarmentCode's bodies)")
+    garment.add_argument("--mannequin", type=measurements, default={}, metavar="NAME=VALUE,...",
+                         help="the built-in mannequin's measurements: height, bust, waist, hips, thigh (m) "
+                              "and arm_pose_angle (degrees below the horizontal), e.g. "
+                              "height=1.65,hips=1.02,arm_pose_angle=50")
     add_fabric_arguments(garment)
     garment.add_argument("--resolution", type=number, default=0.01, help="particle spacing, m (default 0.01)")
     garment.add_argument("--max-steps", type=int, default=3000,
@@ -350,10 +372,13 @@ def _cmd_garment(args):
     else:
         raise UsageError(f"pattern must be one of {', '.join(garment.SHIPPED)} or a GarmentCode .json file, "
                          f"got {args.pattern!r}")
-    body = None if args.body is None else garment.load_body(args.body, units=args.body_units, up=args.body_up)
+    if args.body is not None and args.mannequin:
+        raise UsageError("--mannequin sets the built-in body's measurements; it cannot go with --body")
+    body = (garment.Mannequin.make(**args.mannequin) if args.body is None
+            else garment.load_body(args.body, units=args.body_units, up=args.body_up))
     fabric = fabric_from_args(args)
     print(f"clothjax: sewing {pattern.name} ({len(pattern.panels)} panels, {len(pattern.stitches)} stitches) "
-          f"at {100 * args.resolution:g} cm onto {'the mannequin' if body is None else args.body} in "
+          f"at {100 * args.resolution:g} cm onto {'the mannequin' if args.body is None else args.body} in "
           f"{describe(fabric)}", file=sys.stderr)
     progress = Progress(pattern.name)
     sewn = garment.sew(pattern, fabric, body=body, resolution=args.resolution, max_steps=args.max_steps,

@@ -327,7 +327,8 @@ def test_mannequin_has_its_measurements_and_a_clean_inside():
     assert body.girth(0.52 * h) == pytest.approx(0.99, rel=0.01)     # hip line (the legs blend in)
     inside = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.55], [0.09, 0.0, 0.4], [-0.09, 0.0, 0.1],
                        [0.35, 0.0, 1.2], [0.0, 0.0, 1.65]])  # torso, neck, legs, an arm, the head
-    outside = np.array([[0.0, -0.3, 1.0], [0.0, 0.0, 1.9], [0.0, 0.0, 0.3], [0.5, 0.3, 1.0]])  # …, between the legs
+    outside = np.array([[0.0, -0.3, 1.0], [0.0, 0.0, 1.9], [0.0, 0.0, 0.3], [0.0, 0.0, 0.7],
+                        [0.5, 0.3, 1.0]])  # …, between the legs (twice)
     distance = jax.jit(lambda x: body.signed_distance(x))  # (compiled, as inside a solve)
     assert np.all(np.asarray(distance(jnp.asarray(inside))) < 0)
     assert np.all(np.asarray(distance(jnp.asarray(outside))) > 0)
@@ -336,6 +337,33 @@ def test_mannequin_has_its_measurements_and_a_clean_inside():
     assert bool(jnp.all(jnp.isfinite(normal)))
     with pytest.raises(ValueError, match="girths are in metres"):
         G.Mannequin.make(waist=76.0)
+    with pytest.raises(ValueError, match="thigh girth"):
+        G.Mannequin.make(thigh=0.2)
+
+
+@pytest.mark.parametrize("thigh", [None, 0.5, 0.62])
+def test_mannequins_thighs_have_their_girth_and_meet_only_at_the_crotch(thigh):
+    """A trouser leg must pass between the thighs: the midline is outside the body from just
+    below the crotch (0.47 of the height) to the floor; each thigh's section 2 cm below the
+    crotch has the thigh girth (default 0.57 of the hips)."""
+    h, hips = 1.72, 0.99
+    body = G.Mannequin.make(height=h, hips=hips, thigh=thigh)
+    distance = jax.jit(lambda x: body.signed_distance(x))
+    z = np.linspace(0.05, 0.47 * h - 0.03, 60)
+    midline = np.stack([0 * z, 0 * z, z], 1)
+    assert np.all(np.asarray(distance(jnp.asarray(midline))) > 0)
+    r = (0.57 * hips if thigh is None else thigh) / (2 * np.pi)
+    z_top = 0.47 * h - 0.02
+    # the thigh's axis: where its section is widest, seen from the front
+    xs = np.linspace(0.0, 0.25, 501)
+    row = np.stack([xs, 0 * xs - 0.5 * r, 0 * xs + z_top], 1)
+    depth = np.asarray(distance(jnp.asarray(row)))
+    axis_x = xs[np.argmin(depth)]
+    angles = np.radians([0.0, 60.0, 90.0, 120.0, 240.0, 270.0, 300.0])  # away from the other thigh
+    ring = np.stack([np.cos(angles), np.sin(angles), 0 * angles], 1)
+    centre = np.array([axis_x, 0.0, z_top])
+    assert np.all(np.asarray(distance(jnp.asarray(centre + 0.98 * r * ring))) < 0)
+    assert np.all(np.asarray(distance(jnp.asarray(centre + 1.02 * r * ring))) > 0)
     with pytest.raises(ValueError, match="height must be"):
         G.Mannequin.make(height=172.0)
 

@@ -99,6 +99,12 @@ def test_unknown_shipped_garment():
     (["garment", "skirt", "--out", "{d}", "--coarse", "-0.03"], "--coarse must be 0 (none) or"),
     (["garment", "skirt", "--out", "{d}", "--coarse", "nan"], "--coarse must be 0 (none) or"),
     (["garment", "skirt", "--out", "{d}", "--self-collision", "nan"], "--self-collision must be a positive thickness"),
+    (["garment", "skirt", "--out", "{d}", "--mannequin", "knees=0.4"], "NAME one of height, bust"),
+    (["garment", "skirt", "--out", "{d}", "--mannequin", "hips=wide"], "expected a number for hips"),
+    (["garment", "skirt", "--out", "{d}", "--mannequin", "hips=99"], "girths are in metres"),
+    (["garment", "skirt", "--out", "{d}", "--mannequin", "arm_pose_angle=120"], "arm_pose_angle must be 0–90"),
+    (["garment", "skirt", "--out", "{d}", "--mannequin", "thigh=nan"], "thigh must be a positive length"),
+    (["garment", "skirt", "--out", "{d}", "--body", "{d}/closed.obj", "--mannequin", "hips=1"], "cannot go with --body"),
 ])
 def test_garment_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match):
     import trimesh

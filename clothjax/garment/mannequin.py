@@ -9,7 +9,9 @@ measurements with GarmentCode's names where they exist:
   whose widths-to-depths are typical of adult bodies;
 - legs, arms (in an A-pose at `arm_pose_angle` below the horizontal), neck and head are
   tapered capsules and an ellipsoid, blended into the torso with a smooth minimum, so the
-  surface is smooth (a cloth slides over the joins).
+  surface is smooth (a cloth slides over the joins). The thighs have the measured thigh
+  girth (GarmentCode's `leg_circ`) and stand apart: they meet only at the crotch, so a
+  trouser leg can pass between them.
 
 The distance is exact in sign and its zero set is the skin; near the skin (where contact
 acts) it is the first-order distance of each part, accurate to a few per cent of the
@@ -87,11 +89,13 @@ class Mannequin(Collider):
 
     @classmethod
     def make(cls, height: float = 1.72, bust: float = 0.92, waist: float = 0.76, hips: float = 0.99,
-             arm_pose_angle: float = 45.0, blend: float = 0.02) -> "Mannequin":
-        """A body of `height` (m) with bust, waist and hip girths (m), arms `arm_pose_angle`
-        degrees below the horizontal. Defaults: an average adult, close to GarmentCode's
-        mean body (172 cm, waist line at 108.8 cm)."""
-        values = {"height": height, "bust": bust, "waist": waist, "hips": hips}
+             thigh: float | None = None, arm_pose_angle: float = 45.0, blend: float = 0.02) -> "Mannequin":
+        """A body of `height` (m) with bust, waist, hip and thigh girths (m; the thigh's 2 cm
+        below the crotch, default 0.57 of the hips), arms `arm_pose_angle` degrees below the horizontal.
+        Defaults: an average adult, close to GarmentCode's mean body (172 cm, waist line at
+        108.8 cm)."""
+        thigh = 0.57 * hips if thigh is None else thigh
+        values = {"height": height, "bust": bust, "waist": waist, "hips": hips, "thigh": thigh}
         for name, v in values.items():
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"the mannequin's {name} must be a positive length in metres, got {v}")
@@ -101,6 +105,9 @@ class Mannequin(Collider):
             if not 0.25 * height <= values[name] <= 1.0 * height:
                 raise ValueError(f"the mannequin's {name} girth {values[name]} m is implausible for a "
                                  f"{height} m body (girths are in metres)")
+        if not 0.35 * hips <= thigh <= 0.75 * hips:
+            raise ValueError(f"the mannequin's thigh girth {thigh} m is implausible for {hips} m hips "
+                             f"(0.35–0.75 of the hips; girths are in metres)")
         if not 0.0 <= arm_pose_angle <= 90.0:
             raise ValueError(f"arm_pose_angle must be 0–90 degrees, got {arm_pose_angle}")
         girth = {"crotch": 0.93 * hips, "hips": hips, "waist": waist, "bust": bust,
@@ -111,9 +118,15 @@ class Mannequin(Collider):
         centre_y = np.array([0.0, 0.01, 0.0, -0.012, 0.0, 0.01]) * height / 1.72  # front is −y
         crotch, armpit = levels[0], levels[4]
         hip_a = axes[1, 0]
-        thigh, ankle = 0.55 * hip_a * 1.1, 0.035 * height / 1.72
-        legs = [((s * 0.45 * hip_a, 0.0, crotch + 0.02), (s * 0.5 * hip_a, 0.0, 0.06), thigh, ankle)
-                for s in (-1, 1)]
+        ankle, top, foot = 0.035 * height / 1.72, crotch + 0.02, 0.06
+        # the legs taper linearly; the thigh girth is theirs 2 cm below the crotch
+        t = 0.04 / (top - foot)
+        thigh_r = (thigh / (2 * math.pi) - t * ankle) / (1 - t)
+        # At least a quarter of the blend from the midline (the smooth minimum of two equal
+        # distances lies k/4 below them), so the blend fills only the crotch, not the gap
+        # between the thighs below it.
+        leg_x = max(0.5 * hip_a, thigh_r + 0.25 * blend)
+        legs = [((s * leg_x, 0.0, top), (s * leg_x, 0.0, foot), thigh_r, ankle) for s in (-1, 1)]
         shoulder_x = axes[4, 0] * 1.05
         arm = 0.33 * height
         angle = math.radians(arm_pose_angle)
