@@ -21,6 +21,8 @@ never differentiated (gradients come from the implicit function theorem), work u
 
 from __future__ import annotations
 
+import threading
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -29,7 +31,7 @@ import scipy.sparse as sp
 from jaxtyping import Array, Float, Int
 from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from .hostcall import HostFunction
 
@@ -81,14 +83,44 @@ class BandedLayout(eqx.Module):
         return flat[:-1].reshape(self.n_dof, self.bandwidth + 1)
 
 
+class _OneBlasThread:
+    """A context in which BLAS runs on one thread, re-entrant across threads: the first to
+    enter sets the limit, the last to leave restores it (two host calls running at once
+    must not restore each other's limit while one is still inside LAPACK). The libraries
+    are found once: `threadpool_limits` searches every loaded shared library on each call,
+    which in a process that has loaded jax took longer than the factorisations (19 s of a
+    cached `clothjax demo`'s 46 s in the solver's host functions)."""
+
+    def __init__(self):
+        self._lock, self._inside, self._limiter, self._controller = threading.Lock(), 0, None, None
+
+    def __enter__(self):
+        with self._lock:
+            if self._inside == 0:
+                if self._controller is None:
+                    self._controller = ThreadpoolController()
+                self._limiter = self._controller.limit(limits=1, user_api="blas")
+            self._inside += 1
+
+    def __exit__(self, *exc):
+        with self._lock:
+            self._inside -= 1
+            if self._inside == 0:
+                self._limiter.restore_original_limits()
+                self._limiter = None
+
+
+one_blas_thread = _OneBlasThread()
+"""Run LAPACK on one thread where XLA's threads are busy around the call: OpenBLAS threads
+competing with them make dpbtrf tens of times slower."""
+
+
 def _host_factor(args, results):
     # (n, b+1) C-ordered is LAPACK's (b+1, n) column-major band, so the factor is computed
-    # in place in the output buffer: one copy of the band. One BLAS thread: XLA's threads
-    # are busy around the call, and OpenBLAS threads competing with them make dpbtrf
-    # tens of times slower.
+    # in place in the output buffer: one copy of the band.
     (band,), (factor, ok) = args, results
     factor[...] = band
-    with threadpool_limits(limits=1, user_api="blas"):
+    with one_blas_thread:
         _, info = lapack.dpbtrf(factor.T, lower=1, overwrite_ab=1)
     ok[...] = info == 0
 
@@ -96,7 +128,8 @@ def _host_factor(args, results):
 def _host_solve(args, results):
     (factor, b), (x,) = args, results
     x[...] = b
-    lapack.dpbtrs(factor.T, x, lower=1, overwrite_b=1)
+    with one_blas_thread:
+        lapack.dpbtrs(factor.T, x, lower=1, overwrite_b=1)
 
 
 _factorise = HostFunction("clothjax_banded_cholesky", _host_factor)
