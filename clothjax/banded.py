@@ -22,6 +22,7 @@ never differentiated (gradients come from the implicit function theorem), work u
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -84,35 +85,55 @@ class BandedLayout(eqx.Module):
 
 
 class _OneBlasThread:
-    """A context in which BLAS runs on one thread, re-entrant across threads: the first to
-    enter sets the limit, the last to leave restores it (two host calls running at once
-    must not restore each other's limit while one is still inside LAPACK). The libraries
-    are found once: `threadpool_limits` searches every loaded shared library on each call,
-    which in a process that has loaded jax took longer than the factorisations (19 s of a
-    cached `clothjax demo`'s 46 s in the solver's host functions)."""
+    """A context in which the banded solver's LAPACK runs on one thread.
+
+    XLA's threads use the cores around the call, and OpenBLAS threads competing with them
+    make dpbtrf tens of times slower. Where scipy ships its own OpenBLAS (its wheels), that
+    library is set to one thread once, for the life of the process (numpy's BLAS, a
+    separate library, keeps its threads): raising the limit again after each call wakes
+    OpenBLAS's thread pool, which then spins on the other core (a warm Cusick drape took
+    5.6 s of CPU in 3.0 s; 3.3 s with the pool left at one thread, and under a second
+    process's load 8.6–9.9 s instead of 3.0–3.9 s). Where scipy's LAPACK is not found, every
+    BLAS library is limited around each call instead, re-entrant across threads: the
+    first to enter sets the limit, the last to leave restores it. The libraries are found
+    once: `threadpool_limits` searches every loaded shared library on each call, which in
+    a process that has loaded jax took longer than the factorisations."""
 
     def __init__(self):
         self._lock, self._inside, self._limiter, self._controller = threading.Lock(), 0, None, None
+        self._pinned = None
+
+    def _pin(self):
+        import scipy
+
+        controller = ThreadpoolController()
+        scipy_libs = Path(scipy.__file__).resolve().parent
+        own = [lib for lib in controller.lib_controllers if lib.user_api == "blas" and
+               scipy_libs.parent in Path(lib.filepath).resolve().parents and
+               Path(lib.filepath).resolve().parent.name.startswith("scipy")]
+        for lib in own:
+            lib.set_num_threads(1)
+        self._pinned, self._controller = bool(own), controller
 
     def __enter__(self):
         with self._lock:
-            if self._inside == 0:
-                if self._controller is None:
-                    self._controller = ThreadpoolController()
-                self._limiter = self._controller.limit(limits=1, user_api="blas")
-            self._inside += 1
+            if self._pinned is None:
+                self._pin()
+            if not self._pinned:
+                if self._inside == 0:
+                    self._limiter = self._controller.limit(limits=1, user_api="blas")
+                self._inside += 1
 
     def __exit__(self, *exc):
         with self._lock:
-            self._inside -= 1
-            if self._inside == 0:
-                self._limiter.restore_original_limits()
-                self._limiter = None
+            if not self._pinned:
+                self._inside -= 1
+                if self._inside == 0:
+                    self._limiter.restore_original_limits()
+                    self._limiter = None
 
 
 one_blas_thread = _OneBlasThread()
-"""Run LAPACK on one thread where XLA's threads are busy around the call: OpenBLAS threads
-competing with them make dpbtrf tens of times slower."""
 
 
 def _host_factor(args, results):

@@ -51,3 +51,25 @@ def test_ordering_narrows_a_scrambled_strip():
     order, width = band_ordering(120, perm[pairs], coords[np.argsort(perm)])
     assert width <= 4
     assert sorted(order.tolist()) == list(range(120))
+
+
+def test_factorisation_leaves_scipys_lapack_on_one_thread_and_numpys_blas_alone():
+    """The banded factorisation runs scipy's LAPACK on one thread for good (raising the
+    limit after each call woke OpenBLAS's pool to spin on the other core); numpy's BLAS, a
+    separate library in the wheels, keeps its threads. Where scipy's LAPACK is not its
+    own library, the limit is set around each call instead and nothing stays changed."""
+    from threadpoolctl import threadpool_info
+
+    from clothjax.banded import one_blas_thread
+
+    before = {i["filepath"]: i["num_threads"] for i in threadpool_info()}
+    n, b = 40, 5
+    layout = BandedLayout(n_dof=n, bandwidth=b)
+    x = cholesky(layout, store(layout, random_banded(n, b))).solve(jnp.ones(n))
+    assert np.all(np.isfinite(np.asarray(x)))
+    after = {i["filepath"]: i["num_threads"] for i in threadpool_info()}
+    for path, threads in after.items():
+        if one_blas_thread._pinned and "/scipy" in path:
+            assert threads == 1, path
+        elif path in before:
+            assert threads == before[path], path
