@@ -32,7 +32,10 @@ from .sparse import SparseLayout
 BANDED_LIMIT = 2e9
 """Largest n b² (unknowns × squared half-bandwidth) for which `Scene.build(solver="auto")`
 picks the banded factorisation. Measured: a Cusick drape (n b² = 3.9·10⁸) settles in 10.8 s
-banded and 14 s sparse; a 10⁴-particle sheet (2.4·10¹⁰) is far faster sparse."""
+banded and 14 s sparse; a 10⁴-particle sheet (2.4·10¹⁰) is far faster sparse. Again
+2026-12-18 (warm, 6 mm, whole `lab.cusick`): 3.0–3.1 s banded, 3.4–3.7 s sparse alone; two
+processes side by side 2.3–2.8 s against 2.8–3.3 s each; the 12 mm pattern mesh 0.24–0.31
+s against 0.31–0.37 s."""
 
 
 def _component_slots(layout: BandedLayout | SparseLayout, position_of: np.ndarray, pairs: np.ndarray) -> Array:
