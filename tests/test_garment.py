@@ -341,6 +341,18 @@ def test_mannequin_has_its_measurements_and_a_clean_inside():
         G.Mannequin.make(thigh=0.2)
 
 
+def test_mannequins_shoulders_lie_below_garmentcodes_shoulder_seams():
+    """GarmentCode places its mean body's shoulder seams at 1.39–1.42 m, 9–17 cm out from
+    the midline (its jumpsuit's and shirt's). The mannequin's shoulder, seen from the front,
+    must lie below 1.40 m there, or the seams, pulled together over it, slide off under the
+    arms (they did with the arms' roots 2 cm higher: a bump of 1.412 m at 14 cm)."""
+    body = G.Mannequin.make()
+    z = np.linspace(1.2, 1.7, 1001)
+    for x in np.arange(0.09, 0.171, 0.02):
+        top = z[np.asarray(body.signed_distance(jnp.asarray(np.stack([0 * z + x, 0 * z, z], 1)))) < 0].max()
+        assert 1.36 < top < 1.40, (x, top)
+
+
 @pytest.mark.parametrize("thigh", [None, 0.5, 0.62])
 def test_mannequins_thighs_have_their_girth_and_meet_only_at_the_crotch(thigh):
     """A trouser leg must pass between the thighs: the midline is outside the body from just

@@ -130,8 +130,12 @@ class Mannequin(Collider):
         shoulder_x = axes[4, 0] * 1.05
         arm = 0.33 * height
         angle = math.radians(arm_pose_angle)
-        arms = [((s * (shoulder_x - 0.03), 0.0, armpit + 0.05),
-                 (s * (shoulder_x + arm * math.cos(angle)), 0.0, armpit + 0.05 - arm * math.sin(angle)),
+        # The arms' roots 3 cm above the armpits: their tops then lie below GarmentCode's
+        # shoulder seams (placed at 1.39–1.42 m on its 172 cm mean body). 5 cm put a bump
+        # at 1.41 m under them, and its jumpsuit's shoulder seams slid off, under the arms.
+        root = armpit + 0.03 * height / 1.72
+        arms = [((s * (shoulder_x - 0.03), 0.0, root),
+                 (s * (shoulder_x + arm * math.cos(angle)), 0.0, root - arm * math.sin(angle)),
                  0.055 * height / 1.72, 0.03 * height / 1.72) for s in (-1, 1)]
         neck = [((0.0, 0.0, levels[5] - 0.02), (0.0, 0.0, levels[5] + 0.07 * height / 1.72),
                  axes[5, 0], axes[5, 0] * 0.95)]
