@@ -92,8 +92,9 @@ class _OneBlasThread:
     library is set to one thread once, for the life of the process (numpy's BLAS, a
     separate library, keeps its threads): raising the limit again after each call wakes
     OpenBLAS's thread pool, which then spins on the other core (a warm Cusick drape took
-    5.6 s of CPU in 3.0 s; 3.3 s with the pool left at one thread, and under a second
-    process's load 8.6–9.9 s instead of 3.0–3.9 s). Where scipy's LAPACK is not found, every
+    5.6 s of CPU in 3.0 s, 3.3 s with the pool left at one thread; beside another
+    process's garment run it took 8.6–9.9 s, and now two drapes side by side take 2.3–2.8 s
+    each). Where scipy's LAPACK is not found, every
     BLAS library is limited around each call instead, re-entrant across threads: the
     first to enter sets the limit, the last to leave restores it. The libraries are found
     once: `threadpool_limits` searches every loaded shared library on each call, which in
