@@ -339,6 +339,8 @@ def test_mannequin_has_its_measurements_and_a_clean_inside():
         G.Mannequin.make(waist=76.0)
     with pytest.raises(ValueError, match="thigh girth"):
         G.Mannequin.make(thigh=0.2)
+    with pytest.raises(ValueError, match="height must be"):
+        G.Mannequin.make(height=172.0)
 
 
 def test_mannequins_shoulders_lie_below_garmentcodes_shoulder_seams():
@@ -376,8 +378,6 @@ def test_mannequins_thighs_have_their_girth_and_meet_only_at_the_crotch(thigh):
     centre = np.array([axis_x, 0.0, z_top])
     assert np.all(np.asarray(distance(jnp.asarray(centre + 0.98 * r * ring))) < 0)
     assert np.all(np.asarray(distance(jnp.asarray(centre + 1.02 * r * ring))) > 0)
-    with pytest.raises(ValueError, match="height must be"):
-        G.Mannequin.make(height=172.0)
 
 
 @pytest.mark.slow
