@@ -108,10 +108,13 @@ class _OneBlasThread:
         import scipy
 
         controller = ThreadpoolController()
-        scipy_libs = Path(scipy.__file__).resolve().parent
-        own = [lib for lib in controller.lib_controllers if lib.user_api == "blas" and
-               scipy_libs.parent in Path(lib.filepath).resolve().parents and
-               Path(lib.filepath).resolve().parent.name.startswith("scipy")]
+        site = Path(scipy.__file__).resolve().parents[1]  # where scipy and its scipy.libs lie
+
+        def scipys(lib) -> bool:
+            folder = Path(lib.filepath).resolve().parent
+            return folder.name.startswith("scipy") and site in folder.parents
+
+        own = [lib for lib in controller.lib_controllers if lib.user_api == "blas" and scipys(lib)]
         for lib in own:
             lib.set_num_threads(1)
         self._pinned, self._controller = bool(own), controller

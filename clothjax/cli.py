@@ -51,13 +51,14 @@ def measurements(text: str) -> dict[str, float]:
     out = {}
     for item in filter(None, text.split(",")):
         name, sep, value = item.partition("=")
-        if not sep or name.strip() not in MANNEQUIN_MEASUREMENTS:
+        name = name.strip()
+        if not sep or name not in MANNEQUIN_MEASUREMENTS:
             raise argparse.ArgumentTypeError(
                 f"expected NAME=VALUE with NAME one of {', '.join(MANNEQUIN_MEASUREMENTS)}, got {item!r}")
         try:
-            out[name.strip()] = float(value)
+            out[name] = float(value)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number for {name.strip()}, got {value!r}") from None
+            raise argparse.ArgumentTypeError(f"expected a number for {name}, got {value!r}") from None
     return out
 
 
