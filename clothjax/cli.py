@@ -160,6 +160,9 @@ def _parser() -> argparse.ArgumentParser:
     garment.add_argument("--coarse", type=number, default=None, metavar="SPACING",
                          help="sew on a mesh this coarse first, m (default 0.02, used at --resolution 0.01 "
                               "or finer); 0 sews the fine mesh from flat")
+    garment.add_argument("--wrap", action="store_true",
+                         help="roll every placed panel onto a cylinder around its body part before sewing "
+                              "(panels without a placement always are)")
     garment.add_argument("--self-collision", type=number, default=None, metavar="THICKNESS",
                          help="keep the garment's layers this far apart, m (e.g. 0.002); default: no self-collision")
     garment.set_defaults(handler=_cmd_garment)
@@ -384,7 +387,7 @@ def _cmd_garment(args):
     progress = Progress(pattern.name)
     sewn = garment.sew(pattern, fabric, body=body, resolution=args.resolution, max_steps=args.max_steps,
                        seam_tolerance=tolerance, self_collision=args.self_collision, coarse=coarse or None,
-                       progress=progress)
+                       wrap=args.wrap, progress=progress)
     progress.done(sewn)
     paths = sewn.save(out)
     r = sewn.report()

@@ -8,16 +8,18 @@ chain onto a body (the `Mannequin` or a `load_body` mesh) and returns a `SewnGar
 A pattern never knows about particles; a scene never knows about patterns.
 """
 
+from .arrange import PARTS, Arrangement, BodyPart, arrange, body_parts, infer_arrangement
 from .body import body_collider, load_body
 from .garmentcode import from_spec, read_garmentcode, to_spec, write_garmentcode
 from .mannequin import Mannequin
 from .library import SHIPPED, a_line_skirt, dress, pleated_skirt, shipped, t_shirt
 from .meshing import GarmentMesh, mesh_pattern, pieces, transfer
-from .pattern import (Arc, CubicBezier, Edge, Fold, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
+from .pattern import (Arc, CubicBezier, Cylinder, Edge, Fold, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
                       Stitch, dart, knife_pleat)
 from .sew import COARSE_SPACING, SEAM_STIFFNESS, SEAM_TOLERANCE, SewnGarment, body_and_mesh, garment_scene, seam_springs, sew
 
 __all__ = [
+    "PARTS", "Arrangement", "BodyPart", "Cylinder", "arrange", "body_parts", "infer_arrangement",
     "SHIPPED", "SewnGarment", "a_line_skirt", "body_and_mesh", "dress", "pleated_skirt", "sew", "shipped", "t_shirt",
     "Arc", "CubicBezier", "Edge", "Fold", "GarmentMesh", "Line", "Mannequin", "Panel", "Pattern", "PatternError", "QuadraticBezier",
     "COARSE_SPACING", "SEAM_STIFFNESS", "SEAM_TOLERANCE", "SeamSide", "Stitch", "body_collider", "dart", "from_spec", "garment_scene", "knife_pleat",

@@ -26,7 +26,10 @@ panel's grain and fabric, its pressed folds and tacks, partial stitches, the pat
 name) under "clothjax" keys that a GarmentCode reader ignores. A panel's folds:
 `clothjax.folds` = [{"start": [x, y], "end": [x, y], "angle_deg": 180, "crease_width": w}]
 and `clothjax.tacks` = [[[x, y], [x, y]], ...], points and widths in the panel's vertex
-units and coordinates.
+units and coordinates; its cylinder (`Cylinder`, see `arrange`): `clothjax.wrap` =
+{"origin": [x, y, z], "axis": [x, y, z], "radius": r} in GarmentCode's world (y up, its
+units). A panel without `translation` and `rotation` is read as unplaced (`Panel.placed`),
+and `arrange` places it before sewing.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from scipy.spatial.transform import Rotation
 
 from ..creases import CREASE_WIDTH
 from ..drape import atomic_path
-from .pattern import SEAM_EASE, Arc, CubicBezier, Edge, Fold, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide, Stitch
+from .pattern import SEAM_EASE, Arc, CubicBezier, Cylinder, Edge, Fold, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide, Stitch
 
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 """(x, y, z) y-up → (x, −z, y) z-up: a rotation of 90° about x."""
@@ -162,8 +165,17 @@ def from_spec(spec: dict, name: str = "garment") -> Pattern:
             if not (isinstance(t, list) and len(t) == 2):
                 raise PatternError(f"{where}: tack {k} must be a pair of points")
             tacks.append((point(t[0], f"tack {k}"), point(t[1], f"tack {k}")))
+        wrap = extra.get("wrap")
+        if wrap is not None:
+            if not isinstance(wrap, dict):
+                raise PatternError(f"{where}: 'wrap' must be an object with origin, axis and radius")
+            wrap = Cylinder(Y_UP_TO_Z_UP @ _number_list(wrap.get("origin"), 3, f"{where}: wrap origin") * scale,
+                            Y_UP_TO_Z_UP @ _number_list(wrap.get("axis"), 3, f"{where}: wrap axis"),
+                            _number_list(wrap.get("radius"), 1, f"{where}: wrap radius")[0] * scale)
         panels[pname] = Panel(
             edges=tuple(edges),
+            wrap=wrap,
+            placed="translation" in p or "rotation" in p,
             rotation=Y_UP_TO_Z_UP @ rotation,
             translation=Y_UP_TO_Z_UP @ translation * scale,
             grain=math.radians(float(extra.get("grain_deg", 0.0))),
@@ -235,13 +247,13 @@ def to_spec(pattern: Pattern, units_in_meter: float = 100.0) -> dict:
         vertices = [edge.start for edge in panel.edges]
         n = len(vertices)
         index = {id(edge): (k, (k + 1) % n) for k, edge in enumerate(panel.edges)}
-        spec = {
-            "translation": list(map(float, Y_UP_TO_Z_UP.T @ panel.translation * units_in_meter)),
-            "rotation": list(map(float, Rotation.from_matrix(Y_UP_TO_Z_UP.T @ panel.rotation).as_euler(
-                "xyz", degrees=True))),
-            "vertices": [list(map(float, v * units_in_meter)) for v in vertices],
-            "edges": [_edge_spec(edge, index, units_in_meter) for edge in panel.edges],
-        }
+        spec = {}
+        if panel.placed:  # an unplaced panel stays so: GarmentCode's files may omit a placement
+            spec["translation"] = list(map(float, Y_UP_TO_Z_UP.T @ panel.translation * units_in_meter))
+            spec["rotation"] = list(map(float, Rotation.from_matrix(Y_UP_TO_Z_UP.T @ panel.rotation).as_euler(
+                "xyz", degrees=True)))
+        spec["vertices"] = [list(map(float, v * units_in_meter)) for v in vertices]
+        spec["edges"] = [_edge_spec(edge, index, units_in_meter) for edge in panel.edges]
         if panel.label:
             spec["label"] = panel.label
         extra = {}
@@ -254,6 +266,10 @@ def to_spec(pattern: Pattern, units_in_meter: float = 100.0) -> dict:
                                "end": list(map(float, f.end * units_in_meter)),
                                "angle_deg": math.degrees(f.angle), "crease_width": f.width * units_in_meter}
                               for f in panel.folds]
+        if panel.wrap is not None:
+            extra["wrap"] = {"origin": list(map(float, Y_UP_TO_Z_UP.T @ panel.wrap.origin * units_in_meter)),
+                             "axis": list(map(float, Y_UP_TO_Z_UP.T @ panel.wrap.axis)),
+                             "radius": panel.wrap.radius * units_in_meter}
         if panel.tacks:
             extra["tacks"] = [[list(map(float, a * units_in_meter)), list(map(float, b * units_in_meter))]
                               for a, b in panel.tacks]

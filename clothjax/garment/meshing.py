@@ -231,7 +231,7 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             offset += cloth.n_particles
             grains.append(np.full(len(cloth.faces), panel.grain))
             panel_of.append(np.full(cloth.n_particles, p_index))
-            positions.append(local @ panel.rotation.T + panel.translation)
+            positions.append(panel.place(local))
         particle = {}  # ring key → particle (a fold's end: the first piece that has it)
         for piece_ids in ids:
             for key, pid in piece_ids.items():

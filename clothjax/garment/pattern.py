@@ -4,7 +4,9 @@ A pattern is data on the host (numpy), independent of any mesh: `clothjax.garmen
 turns it into particles. Each panel's outline is given in its own flat material
 coordinates (u, v), m, as a closed loop of edges (straight, quadratic or cubic Bézier,
 circular arc); its placement (rotation R, translation t) puts the material point (u, v) at
-R (u, v, 0) + t in the world (z up, m), as the panel lies before sewing. A stitch joins a
+R (u, v, 0) + t in the world (z up, m), as the panel lies before sewing, and an optional
+`Cylinder` rolls the placed panel around a body part (without stretching it). A panel
+without a placement (`Panel.placed` false) is placed by `arrange`. A stitch joins a
 stretch of one edge to a stretch of another edge, of the same panel or another one.
 
 Garment structure in these terms (after the seed paper's pattern model):
@@ -229,6 +231,55 @@ def _rotation(r) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class Cylinder:
+    """A cylinder a placed panel is rolled onto before sewing (the seed's 2D → 3D start).
+
+    The flat, placed panel is bent around the axis without stretching: a point at arc
+    length s across the axis (measured in the panel's plane from the axis' foot) and height
+    h along it goes to angle s / radius around the axis at `radius`; points off the panel's
+    plane (the layers of a folded pleat) keep their distance from it. The panel's plane
+    must not face along the axis; the axis is taken parallel to the plane (its projection).
+
+    Attributes:
+        origin: (3,) a point on the axis, m (z up).
+        axis: (3,) the axis' direction (unit).
+        radius: the distance the panel lies at from the axis, m.
+    """
+
+    origin: np.ndarray
+    axis: np.ndarray
+    radius: float
+
+    def __post_init__(self):
+        origin = np.asarray(self.origin, dtype=np.float64).reshape(-1)
+        axis = np.asarray(self.axis, dtype=np.float64).reshape(-1)
+        if origin.shape != (3,) or axis.shape != (3,) or not np.all(np.isfinite(origin)) \
+                or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-12:
+            raise PatternError("a cylinder needs a finite 3D origin and a non-zero 3D axis")
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise PatternError(f"a cylinder's radius must be a positive length in metres, got {self.radius}")
+        object.__setattr__(self, "origin", origin)
+        object.__setattr__(self, "axis", axis / np.linalg.norm(axis))
+        object.__setattr__(self, "radius", float(self.radius))
+
+    def roll(self, points: np.ndarray, normal: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        """(M, 3) the points (M, 3) of a flat panel whose plane has unit `normal` and passes
+        through `centre` (3,), rolled onto the cylinder, m."""
+        n = normal if (centre - self.origin) @ normal >= 0 else -normal  # outwards, away from the axis
+        a = self.axis - (self.axis @ n) * n
+        if np.linalg.norm(a) < 0.3:  # the axis within ~17° of the panel's normal
+            raise PatternError("the cylinder's axis runs through the panel's plane, not along it")
+        a = a / np.linalg.norm(a)
+        t = np.cross(a, n)
+        r = points - self.origin
+        h, s = r @ a, r @ t
+        depth = (points - centre) @ n  # off the plane: a folded layer
+        angle = s / self.radius
+        radial = np.cos(angle)[:, None] * n + np.sin(angle)[:, None] * t
+        return self.origin + h[:, None] * a + (self.radius + depth)[:, None] * radial
+
+
+@dataclass(frozen=True, eq=False)
 class Fold:
     """A pressed fold straight across a panel (one fold of a pleat).
 
@@ -264,6 +315,7 @@ class Panel:
             either orientation, in the panel's material coordinates (u, v), m.
         rotation: (3, 3) rotation placing the panel in the world before sewing.
         translation: (3,) m; material point (u, v) starts at rotation @ (u, v, 0) + translation.
+        wrap: optional `Cylinder` the placed panel is rolled onto (see `arrange`).
         grain: warp direction in the (u, v) plane, rad from the u axis (default 0: the warp
             runs along u).
         fabric: optional name of the panel's fabric (a key of the fabrics a garment is
@@ -272,6 +324,8 @@ class Panel:
         folds: pressed folds across the panel (pleats); they may not cross or touch.
         tacks: pairs of points on the outline sewn together ((2,), (2,)) m: a pleat stitched
             across its top.
+        placed: whether the panel has a placement (default: whether a rotation or a
+            translation is given); an unplaced panel is placed by `arrange` before sewing.
     """
 
     edges: tuple[Edge, ...]
@@ -282,8 +336,14 @@ class Panel:
     label: str = ""
     folds: tuple[Fold, ...] = ()
     tacks: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+    wrap: Cylinder | None = None
+    placed: bool | None = None
 
     def __post_init__(self):
+        if self.placed is None:
+            object.__setattr__(self, "placed", self.rotation is not None or self.translation is not None)
+        if self.wrap is not None and not isinstance(self.wrap, Cylinder):
+            raise PatternError(f"a panel's wrap must be a Cylinder, got {type(self.wrap).__name__}")
         object.__setattr__(self, "edges", tuple(self.edges))
         object.__setattr__(self, "folds", tuple(self.folds))
         object.__setattr__(self, "tacks", tuple((_vec2(a, "a tack's point"), _vec2(b, "a tack's point"))
@@ -297,9 +357,16 @@ class Panel:
             raise PatternError("a panel's grain angle must be finite")
 
     def place(self, uv: np.ndarray) -> np.ndarray:
-        """(M, 3) world positions of material points (M, 2) of the flat, placed panel, m."""
+        """(M, 3) world positions of material points of the placed panel (rolled onto its
+        `wrap` if it has one), m: (M, 2) points in the panel, or (M, 3) points in its frame
+        (the third coordinate off its plane, as a folded pleat's layers lie)."""
         uv = np.asarray(uv, dtype=np.float64)
-        return uv @ self.rotation[:, :2].T + self.translation
+        local = uv if uv.shape[-1] == 3 else np.concatenate([uv, np.zeros((*uv.shape[:-1], 1))], -1)
+        flat = local @ self.rotation.T + self.translation
+        if self.wrap is None:
+            return flat
+        centre = self.outline().mean(0) @ self.rotation[:, :2].T + self.translation
+        return self.wrap.roll(flat, self.rotation[:, 2], centre)
 
     def outline(self, samples: int = 16) -> np.ndarray:
         """(M, 2) the outline as a polygon, `samples` points per curved edge."""

@@ -22,6 +22,7 @@ from ..collision import crossings
 from ..elements import Springs
 from ..fabric import GRAVITY
 from ..scene import Scene
+from .arrange import arrange
 from .meshing import GarmentMesh, mesh_pattern, transfer
 from .pattern import Pattern, PatternError
 
@@ -199,10 +200,12 @@ class SewnGarment:
 
 def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_stiffness: float = SEAM_STIFFNESS,
         seam_tolerance: float = SEAM_TOLERANCE, max_steps: int = 3000, max_move: float | None = MAX_MOVE,
-        self_collision: float | None = None, coarse: float | None = COARSE_SPACING, progress=None) -> SewnGarment:
+        self_collision: float | None = None, coarse: float | None = COARSE_SPACING, wrap: bool = False,
+        progress=None) -> SewnGarment:
     """Sew a pattern onto a body and drape it: the seed paper's 2D → 3D step in one solve.
 
-    The panels start flat where the pattern places them; the seams' zero-length springs
+    The panels start where the pattern places them (flat, or rolled onto cylinders around
+    the body; unplaced panels are arranged first, `arrange`); the seams' zero-length springs
     pull them together around the body while gravity and the body's contact act, and the
     garment settles (`clothjax.settle`) into its static drape. At 1 cm and finer this is
     done on a `coarse` mesh first, and the fine mesh settles from that drape.
@@ -228,6 +231,8 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
             seams, so the fine solve starts sewn. Used only where it is at least 2 ×
             `resolution` (a mesh less than twice as coarse saves less than its compile)
             and the pattern can be meshed at it (else the fine mesh is sewn from flat).
+        wrap: roll every placed panel onto a cylinder around its nearest body part first
+            (`arrange(..., wrap=True)`), `arrange.OFFSET` from the skin.
         progress: optional callback(step, residual_N, energy_J, damping).
 
     Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
@@ -239,6 +244,8 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     if coarse is not None and not (np.isfinite(coarse) and coarse > 0):
         raise ValueError(f"the coarse spacing must be a positive length in metres, got {coarse}")
     start = time.perf_counter()
+    if wrap or not all(panel.placed for panel in pattern.panels.values()):
+        pattern = arrange(pattern, body, wrap=wrap)
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution)
     options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
