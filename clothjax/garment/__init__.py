@@ -2,7 +2,8 @@
 
 Data flows one way: `Pattern` (panels, stitches; read from GarmentCode files, or drafted
 from body measurements by `library`: the shipped skirt, shirt and dress) → `mesh_pattern`
-(a `GarmentMesh`: particles matched along the stitches) → `garment_scene` (a `Scene` with
+(a `GarmentMesh`: particles matched along the stitches; unplaced panels first `arrange`d round
+the body's parts) → `garment_scene` (a `Scene` with
 the seams as zero-length springs) → `settle` / `simulate` → `Drape`; `sew` runs the whole
 chain onto a body (the `Mannequin` or a `load_body` mesh) and returns a `SewnGarment`.
 A pattern never knows about particles; a scene never knows about patterns.
