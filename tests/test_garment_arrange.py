@@ -57,6 +57,8 @@ def test_a_cylinder_along_the_panels_normal_and_bad_arrangements_are_named():
     panel.place(np.zeros((1, 2)))
     with pytest.raises(PatternError, match="runs through the panel's plane"):
         garment.Panel(edges, wrap=Cylinder((0, 0, 0), (0, 0, 1), 0.1)).place(np.zeros((1, 2)))
+    with pytest.raises(PatternError, match="panel 'p': the cylinder's axis runs through"):
+        garment.Pattern({"p": garment.Panel(edges, wrap=Cylinder((0, 0, 0), (0, 0, 1), 0.1))}, ()).validate()
     with pytest.raises(PatternError, match="radius"):
         Cylinder((0, 0, 0), (0, 0, 1), -0.1)
     with pytest.raises(PatternError, match="unknown body part 'tail'"):

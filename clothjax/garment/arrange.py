@@ -167,8 +167,8 @@ class Arrangement:
 
     Attributes:
         part: the body part, one of `PARTS`.
-        angle: degrees around the part's axis of the panel's middle, from the body's front
-            (0: front, 180: back, 90: the body's left side).
+        angle: degrees around the part's axis of the panel's `anchor` (its middle by
+            default), from the body's front (0: front, 180: back, 90: the body's left side).
         drop: how far the panel's top (its largest v) lies below the part's top, m along
             the axis (negative: above it; a trouser leg's top at the waist).
         turn: degrees the outline is turned in its plane first (counter-clockwise), so that

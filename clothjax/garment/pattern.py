@@ -395,10 +395,16 @@ class Panel:
 
 
 def check_panel(name: str, panel: Panel) -> None:
-    """Raise `PatternError` if the panel's outline is not a simple closed loop."""
+    """Raise `PatternError` if the panel's outline is not a simple closed loop, or its
+    cylinder cannot roll it."""
     edges = panel.edges
     if len(edges) < 2:
         raise PatternError(f"panel {name!r}: an outline needs at least two edges, got {len(edges)}")
+    if panel.wrap is not None:
+        try:
+            panel.place(edges[0].start[None])
+        except PatternError as err:
+            raise PatternError(f"panel {name!r}: {err}") from None
     size = max(float(np.max(np.ptp(panel.outline(), axis=0))), 1e-300)
     for k, edge in enumerate(edges):
         nxt = edges[(k + 1) % len(edges)]
