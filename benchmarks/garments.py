@@ -17,7 +17,9 @@ with the layers kept that far apart (`clothjax garment --self-collision`).
 
 Garments: the shipped skirt, shirt, dress and pleated skirt, and GarmentCode's own flare skirt,
 pencil dress, shirt, hoodie and jumpsuit (`tests/data/garmentcode/`, unmodified copies from its
-repository).
+repository); `gc_shirt_unplaced` is GarmentCode's shirt with every panel's `translation` and
+`rotation` deleted, so the command arranges its panels round the body (`garment.arrange`).
+`--wrap` rolls placed panels round the body too (`clothjax garment --wrap`).
 """
 
 from __future__ import annotations
@@ -41,24 +43,38 @@ GARMENTS = {"skirt": "skirt", "shirt": "shirt", "dress": "dress", "pleated_skirt
             "gc_pencil_dress": str(DATA / "dress_pencil_specification.json"),
             "gc_shirt": str(DATA / "shirt_mean_specification.json"),
             "gc_hoodie": str(DATA / "hoody_mean_specification.json"),
-            "gc_jumpsuit": str(DATA / "js_mean_all_specification.json")}
+            "gc_jumpsuit": str(DATA / "js_mean_all_specification.json"),
+            "gc_shirt_unplaced": "unplaced:" + str(DATA / "shirt_mean_specification.json")}
+
+
+def _unplaced(path: str, folder: str) -> str:
+    """A copy of a GarmentCode file in `folder` without its panels' placements."""
+    spec = json.loads(Path(path).read_text())
+    for panel in spec["pattern"]["panels"].values():
+        panel.pop("translation", None), panel.pop("rotation", None)
+    copy = Path(folder) / Path(path).name.replace("_specification", "_unplaced_specification")
+    copy.write_text(json.dumps(spec))
+    return str(copy)
 
 
 def sew(name: str, pattern: str, resolution: float, self_collision: float | None = None,
-        coarse: float | None = None) -> dict:
+        coarse: float | None = None, wrap: bool = False) -> dict:
     from clothjax.garment import Mannequin
 
-    with tempfile.TemporaryDirectory() as out:
+    with tempfile.TemporaryDirectory() as out, tempfile.TemporaryDirectory() as source:
+        if pattern.startswith("unplaced:"):
+            pattern = _unplaced(pattern.removeprefix("unplaced:"), source)
         start = time.perf_counter()
         layers = [] if self_collision is None else ["--self-collision", str(self_collision)]
         layers += [] if coarse is None else ["--coarse", str(coarse)]
+        layers += ["--wrap"] if wrap else []
         # an empty compiled-program cache: the time includes every compilation
         env = {**os.environ, "CLOTHJAX_CACHE": str(Path(out) / "compiled")}
         proc = subprocess.run([sys.executable, "-m", "clothjax.cli", "garment", pattern, "--resolution",
                                str(resolution), "--out", out, *layers], capture_output=True, text=True, env=env)
         wall = time.perf_counter() - start
         record = {"garment": name, "resolution_m": resolution, "self_collision_m": self_collision,
-                  "coarse_m": coarse, "wall_s": round(wall, 1), "exit": proc.returncode}
+                  "coarse_m": coarse, "wrap": wrap, "wall_s": round(wall, 1), "exit": proc.returncode}
         if proc.returncode != 0:
             record["error"] = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
             return record
@@ -66,6 +82,7 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
         with h5py.File(h5) as f:
             x, seams = f["positions"][...], f["seams"][...]
             solver = {k.split("/", 1)[1]: f.attrs[k] for k in f.attrs if k.startswith("solver/")}
+        folds = _fold_angles(pattern, resolution, x)  # while the pattern's copy exists
     depth = -np.asarray(Mannequin.make().signed_distance(jnp.asarray(x)))
     gaps = np.linalg.norm(x[seams[:, 0]] - x[seams[:, 1]], axis=1)
     record.update(particles=len(x), newton_steps=int(solver["newton_steps"]),
@@ -74,7 +91,7 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
                   inside_2mm_percent=round(100 * float(np.mean(depth > 2e-3)), 3),
                   deepest_mm=round(1e3 * float(depth.max()), 2), layer_crossings=int(solver["layer_crossings"]),
                   nan=bool(np.isnan(x).any()))
-    record.update(_fold_angles(pattern, resolution, x))
+    record.update(folds)
     return record
 
 
@@ -98,9 +115,11 @@ def main():
     p.add_argument("--self-collision", type=float, metavar="THICKNESS", help="keep the layers this far apart, m")
     p.add_argument("--coarse", type=float, metavar="SPACING",
                    help="`clothjax garment --coarse` (default: the command's; 0 sews the fine mesh from flat)")
+    p.add_argument("--wrap", action="store_true", help="`clothjax garment --wrap`: placed panels rolled round the body")
     args = p.parse_args()
     for name in args.only or GARMENTS:
-        print(json.dumps(sew(name, GARMENTS[name], args.resolution, args.self_collision, args.coarse)), flush=True)
+        print(json.dumps(sew(name, GARMENTS[name], args.resolution, args.self_collision, args.coarse, args.wrap)),
+              flush=True)
 
 
 if __name__ == "__main__":

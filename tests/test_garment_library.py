@@ -254,3 +254,33 @@ def test_a_pattern_that_cannot_be_meshed_coarse_is_sewn_from_flat(monkeypatch):
     fallback = G.sew(G.shipped("skirt"), cotton, resolution=0.03, coarse=0.06)
     assert fallback.coarse_steps == 0 and fallback.steps == direct.steps
     np.testing.assert_array_equal(fallback.positions, direct.positions)
+
+
+@pytest.mark.slow
+def test_gradient_through_the_sewn_skirt_matches_finite_differences():
+    """The shipped skirt sewn onto the mannequin: d(mean squared distance to a scan)/d(bend,
+    density) through `sewn.scene` by the implicit function theorem equals central
+    differences of solves continued from the sewn drape, within 2 % (issue 15's goal, on a
+    whole garment; `experiments/garment_gradient.py` checks every parameter)."""
+    import jax
+    import jax.numpy as jnp
+
+    fabric = cj.named_fabrics()["cotton"]
+    sewn = G.sew(G.shipped("skirt"), fabric, resolution=0.05)
+    x0 = jnp.asarray(sewn.positions)
+    scan = cj.settle(sewn.scene, fabric.replace(bend=1.5 * fabric.bend), x0, max_steps=1500).positions
+    scan = scan + jnp.asarray(np.random.default_rng(0).normal(0.0, 1e-3, scan.shape))
+
+    def loss(f, steps):
+        return jnp.mean(jnp.sum((cj.settle(sewn.scene, f, x0, max_steps=steps).positions - scan) ** 2, axis=1))
+
+    grad = jax.grad(lambda f: loss(f, 0))(fabric)
+    scaled = {"bend warp": lambda c: fabric.replace(bend=fabric.bend.at[0].multiply(c)),
+              "bend weft": lambda c: fabric.replace(bend=fabric.bend.at[1].multiply(c)),
+              "density": lambda c: fabric.replace(density=c * fabric.density)}
+    exact = {"bend warp": grad.bend[0] * fabric.bend[0], "bend weft": grad.bend[1] * fabric.bend[1],
+             "density": grad.density * fabric.density}  # dL/d(log parameter)
+    for name, at in scaled.items():
+        fd = (loss(at(1.01), 1500) - loss(at(0.99), 1500)) / 0.02
+        assert float(exact[name]) == pytest.approx(float(fd), rel=0.02), name
+        assert float(exact[name]) != 0, name

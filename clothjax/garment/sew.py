@@ -113,6 +113,10 @@ class SewnGarment:
         coarse_steps: Newton steps of the coarse mesh's sewing first (`sew`'s `coarse`), or 0.
         seconds: wall time of meshing, compiling and solving, s.
         seam_stiffness: the seams' stiffness at the end of sewing, N/m² (see `SEAM_TOLERANCE`).
+        scene: the `Scene` the garment settled in last (its seams and contact as tightened):
+            `clothjax.settle(sewn.scene, fabric, sewn.positions)` continues from the sewn
+            drape on its fold branch, and its positions are differentiable in the fabric
+            (a garment-shape loss's gradient; `max_steps=0` for the gradient alone).
     """
 
     name: str
@@ -128,6 +132,7 @@ class SewnGarment:
     seconds: float
     seam_stiffness: float = SEAM_STIFFNESS
     coarse_steps: int = 0
+    scene: Scene | None = None
 
     def seam_gaps(self) -> np.ndarray:
         """(S,) distance between the two particles of each seam pair, m."""
@@ -259,12 +264,13 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     if mesh_c is not None:
         # the coarse garment is sewn tight, and the fine one starts at that stiffness: it
         # starts sewn, so the stiff seams pull it nowhere
-        xc, coarse_steps, _, tightened = _settle_sewn(mesh_c, fabric, collider, None, **options)
+        xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
         x0 = transfer(mesh_c, xc, mesh)
-    x, steps, eq, tightening = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened, **options)
+    x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened, **options)
     return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
-                       time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps)
+                       time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps,
+                       scene)
 
 
 def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: float, max_steps: int, max_move,
@@ -272,7 +278,7 @@ def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: flo
     """Sew `mesh` from `x0` (default: its panels' placement) with seams and contact
     already `tightened` times stiffened: one settle, then tightenings (`SEAM_TOLERANCE`)
     up to `SEAM_ROUNDS` in all. Returns (positions, Newton steps, the last `Equilibrium`,
-    tightenings done in all)."""
+    tightenings done in all, the scene as tightened)."""
     from ..solve import settle
 
     layers = {} if self_collision is None else dict(
@@ -303,4 +309,4 @@ def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: flo
                                "panels are placed around the body")
         if not len(mesh.seams) or mesh.seam_gaps(np.asarray(x)).max() <= seam_tolerance:
             break
-    return np.asarray(x), steps, eq, tightening
+    return np.asarray(x), steps, eq, tightening, scene
