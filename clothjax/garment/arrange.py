@@ -11,7 +11,7 @@ panels onto cylinders (`Cylinder`) around them, hugging the skin at a small offs
   none is given it is inferred from GarmentCode's way of naming panels ("left_sleeve_f",
   "right_btorso", "pant_b_l", "skirt_front", "wb_back");
 - a placed panel keeps its placement and, with `wrap=True`, is rolled around the part
-  whose axis is nearest to it, keeping its place around that axis.
+  its name says (else the one whose axis is nearest), keeping its place around that axis.
 
 Rolling does not stretch a panel, so the sewing starts from rest lengths, as from flat.
 """
@@ -336,7 +336,8 @@ def arrange(pattern: Pattern, body=None, *, arrangement: dict | None = None, wra
         arrangement: {panel name: `Arrangement`} for panels to place at an arrangement
             (placed or not); unplaced panels missing from it are inferred
             (`infer_arrangement`).
-        wrap: also roll every placed panel around its nearest part, where it is.
+        wrap: also roll every placed panel around a part where it is: the part its name
+            says (`infer_arrangement`), else the one whose axis is nearest.
         offset: the panels' distance from the skin, m.
 
     Raises `PatternError` naming a panel that cannot be arranged (an unknown panel or part,
@@ -380,7 +381,7 @@ def arrange(pattern: Pattern, body=None, *, arrangement: dict | None = None, wra
     hugs = {name: _hug(sdf, part, place, offset) for name, (part, place, _) in jobs.items()}
     radius = {}
     for name, (part, place, _) in jobs.items():
-        width, lo, hi = _extent(part, *place(hugs[name])[:2])
+        _, lo, hi = _extent(part, *place(hugs[name])[:2])
         beside = [_extent(p, *pl(hugs[n])[:2]) for n, (p, pl, _) in jobs.items() if p is part]
         around = sum(w for w, l, h in beside if l < hi and lo < h)
         radius[part.name] = max(radius.get(part.name, 0.0), hugs[name], around / (2 * math.pi))
