@@ -325,7 +325,8 @@ class Panel:
         tacks: pairs of points on the outline sewn together ((2,), (2,)) m: a pleat stitched
             across its top.
         placed: whether the panel has a placement (default: whether a rotation or a
-            translation is given); an unplaced panel is placed by `arrange` before sewing.
+            translation is given); `sew` places an unplaced panel by `arrange` first
+            (`mesh_pattern` alone lays it flat at the origin).
     """
 
     edges: tuple[Edge, ...]
