@@ -381,6 +381,8 @@ def _cmd_garment(args):
     body = (garment.Mannequin.make(**args.mannequin) if args.body is None
             else garment.load_body(args.body, units=args.body_units, up=args.body_up))
     fabric = fabric_from_args(args)
+    # before the first progress line: a panel that cannot be arranged is one line of error
+    pattern = garment.arrange(pattern, body, wrap=args.wrap)
     print(f"clothjax: sewing {pattern.name} ({len(pattern.panels)} panels, {len(pattern.stitches)} stitches) "
           f"at {100 * args.resolution:g} cm onto {'the mannequin' if args.body is None else args.body} in "
           f"{describe(fabric)}", file=sys.stderr)

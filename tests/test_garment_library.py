@@ -105,11 +105,16 @@ def test_unknown_shipped_garment():
     (["garment", "skirt", "--out", "{d}", "--mannequin", "arm_pose_angle=120"], "arm_pose_angle must be 0–90"),
     (["garment", "skirt", "--out", "{d}", "--mannequin", "thigh=nan"], "thigh must be a positive length"),
     (["garment", "skirt", "--out", "{d}", "--body", "{d}/closed.obj", "--mannequin", "hips=1"], "cannot go with --body"),
+    (["garment", "{d}/unplaced.json", "--out", "{d}"], "panel 'sleeve': cannot tell which arm it dresses"),
 ])
 def test_garment_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match):
     import trimesh
 
     (tmp_path / "bad.json").write_text("{ not json")
+    # a panel without a placement whose name does not say which arm: it cannot be arranged
+    edges = [{"endpoints": [0, 1]}, {"endpoints": [1, 2]}, {"endpoints": [2, 0]}]
+    sleeve = {"vertices": [[0, 0], [30, 0], [0, 40]], "edges": edges}
+    (tmp_path / "unplaced.json").write_text(json.dumps({"pattern": {"panels": {"sleeve": sleeve}, "stitches": []}}))
     sphere = trimesh.creation.icosphere(radius=0.8)
     sphere.export(tmp_path / "closed.obj")
     trimesh.Trimesh(sphere.vertices, sphere.faces[:-5]).export(tmp_path / "open.obj")

@@ -211,11 +211,13 @@ def infer_arrangement(name: str, panel: Panel, height: float = 1.72, pattern: Pa
     angle = 180.0 if back else 0.0
     if "sleeve" in low or "arm" in tokens:
         if side is None:
-            raise PatternError(f"panel {name!r}: cannot tell which arm it dresses; give its Arrangement")
+            raise PatternError(f"panel {name!r}: cannot tell which arm it dresses (put left or right in its "
+                                 "name, or give it a placement or an Arrangement)")
         return Arrangement(f"{side}_arm", angle, 0.0, _sleeve_turn(name, panel, pattern), outside=not back)
     if "pant" in low or "trouser" in low or "leg" in set(re.split(r"[^a-z]+", low)):
         if side is None:
-            raise PatternError(f"panel {name!r}: cannot tell which leg it dresses; give its Arrangement")
+            raise PatternError(f"panel {name!r}: cannot tell which leg it dresses (put left or right in its "
+                                 "name, or give it a placement or an Arrangement)")
         return Arrangement(f"{side}_leg", angle, -(_WAIST - _CROTCH - 0.01) * height, outside=not back)
     lower = "skirt" in low or "wb" in tokens or panel.label.lower() == "leg"
     drop = (_NECK - _WAIST) * height if lower else 0.0
