@@ -16,9 +16,11 @@ nears a triangle, and the distance over the triangle's face is signed by the sid
 particle was on when the candidates were found: a particle that has gone through has
 s < 0 and infinite energy, so the Newton solver's line search never accepts such a step. The
 triangle's corners take the reaction, through ∂s/∂x. The cloth near the particle is
-excluded: the triangles touching the particles within a few edges of it (as many as span
-the search radius), across seams too; it is near the particle in the rest state, and how
-it folds there is the bending's business.
+excluded: the triangles touching the particles within a few edges of it in its panel (as
+many as span the search radius), and across a seam only those touching its seam partner's
+neighbours; it is near the particle in the rest state, and how it folds there is the
+bending's business. The two sides of a seam often fold flat onto each other (a sleeve's
+underseam, an armhole), so beyond the seam's own ring they are kept apart like any layers.
 
 Only pairs closer than the search radius h + `margin` can feel the barrier, so the pairs are
 found by a k-d tree on the host (`candidates`, an FFI host function, `clothjax.hostcall`:
@@ -121,7 +123,8 @@ def _near_faces(points: np.ndarray, x: np.ndarray, faces: np.ndarray, radius: fl
 class _Neighbourhood:
     """Host-side data of the search: the faces, and the (particle, face) pairs that never
     count (sorted keys particle · F + face): the triangles touching the particles within
-    `rings` edges of it across the cloth, seams included (seam partners are one point)."""
+    `rings` edges of it within its panel, and across a seam those touching the seam
+    partner's edge neighbours (seam partners are one point)."""
 
     def __init__(self, faces: np.ndarray, n_particles: int, joined: np.ndarray, rings: int, key: int):
         self.faces, self.key = faces, key
@@ -133,10 +136,14 @@ class _Neighbourhood:
         point = _sewn_points(n, joined)
         members = sp.csr_matrix((np.ones(n), (np.arange(n), point)), shape=(n, n))
         same = members @ members.T  # particles that are one point of the sewn cloth
-        step = same @ (identity + edges + edges.T) @ same  # one edge across the sewn cloth
+        step = identity + edges + edges.T  # one edge across a panel
         near = identity
         for _ in range(max(rings, 1)):
             near = (near @ step).astype(bool).astype(np.float64)
+        # Across a seam only the seam's own edges: its two sides often fold flat onto each
+        # other (a sleeve's underseam), and within `rings` of the seam they would be free
+        # to pass through each other.
+        near = near + same @ step @ same
         near = (near @ incidence).tocoo()
         self.excluded = np.unique(near.row.astype(np.int64) * f + near.col)
 
@@ -198,10 +205,10 @@ class SelfCollision(eqx.Module):
             joined: (S, 2) particle pairs that are one point of the cloth (seams): their
                 triangles are each other's neighbourhood.
             uv: (N, 2) material coordinates, m: with them a particle's neighbourhood
-                reaches as many edges across the cloth as span the search radius h +
+                reaches as many edges across its panel as span the search radius h +
                 margin (at least one), so that the cloth near a particle, which the
                 search would find at every step, is never a candidate; a fold tighter
-                than that is left to the bending.
+                than that is left to the bending. Across a seam it reaches one edge.
             capacity: the most candidate pairs kept (default 4 per particle); beyond it the
                 closest are kept.
         """

@@ -86,6 +86,31 @@ def test_the_cloth_near_a_particle_is_never_its_candidate_but_a_folded_layer_is(
                                   build(folded, uv=cloth.uv).pairs)
 
 
+def test_the_two_sides_of_a_seam_folded_flat_see_each_other_next_to_the_seam():
+    """Two panels sewn along an edge and folded onto each other at the seam, 5 mm apart (a
+    sleeve's underseam): a particle one edge from the seam has the other side's triangles
+    beside the seam as candidates. Only the seam's own ring is excluded across it; the
+    rings the search radius spans stay within a panel (across a seam they let 68 of the 72
+    crossings of GarmentCode's shirt, sewn at 2 cm, through)."""
+    a = cj.mesh.rectangle(0.1, 0.1, 0.01)
+    n = a.n_particles
+    cloth = cj.Cloth(np.concatenate([a.uv, a.uv + [0.1, 0.0]]), np.concatenate([a.faces, a.faces + n]))
+    u, v = a.uv[:, 0], a.uv[:, 1]
+    seam = np.array([[i, n + j] for i in np.nonzero(np.isclose(u, 0.1))[0]
+                     for j in np.nonzero(np.isclose(u, 0.0) & np.isclose(v, v[i]))[0]])
+    x = np.concatenate([np.c_[u, v, np.zeros(n)], np.c_[0.1 - u, v, np.full(n, 0.005)]])  # B folded back over A
+    pairs = np.asarray(cj.SelfCollision.build(cloth.faces, x, thickness=0.002, margin=0.02, joined=seam,
+                                              uv=cloth.uv).pairs)
+    pairs = pairs[pairs[:, 0] >= 0]
+    faces = np.asarray(cloth.faces)
+    next_to_seam = np.isclose(u[pairs[:, 0] % n], 0.09) & (pairs[:, 0] < n)
+    other_side = (faces[pairs[:, 1]] >= n).all(1) & (u[faces[pairs[:, 1]] % n].mean(1) < 0.015)
+    assert np.any(next_to_seam & other_side)
+    # and no particle's own seam partner's triangles
+    partner = dict(map(tuple, seam))
+    assert not any(partner.get(p, -1) in faces[f] for p, f in pairs[:, :2])
+
+
 def _two_sheets(spacing=0.02, drop=0.01):
     """A 10 cm square `drop` above a held 20 cm square, over a ground 5 cm below: one cloth."""
     a, b = cj.mesh.rectangle(0.2, 0.2, spacing), cj.mesh.rectangle(0.1, 0.1, spacing)
