@@ -236,9 +236,9 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
             seams, so the fine solve starts sewn. Used only where it is at least 2 ×
             `resolution` (a mesh less than twice as coarse saves less than its compile)
             and the pattern can be meshed at it (else the fine mesh is sewn from flat).
-        wrap: roll every placed panel onto a cylinder around a body part first (the one its
-            name says, else the nearest;
-            `arrange(..., wrap=True)`), `arrange.OFFSET` from the skin.
+        wrap: roll every placed panel onto a cylinder around a body part first, the one
+            its name says, else the nearest (`arrange(..., wrap=True)`), `arrange.OFFSET`
+            from the skin.
         progress: optional callback(step, residual_N, energy_J, damping).
 
     Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
