@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 import jax.numpy as jnp
 import numpy as np
 
+from .mannequin import _LEVELS
 from .pattern import Cylinder, Panel, Pattern, PatternError
 
 OFFSET = 0.02
@@ -34,8 +35,8 @@ the thickness, so that no particle starts in contact; less than a seam's pull ca
 PARTS = ("torso", "left_arm", "right_arm", "left_leg", "right_leg")
 """The body parts panels are arranged around."""
 
-# Landmarks as fractions of the body's height (those of `Mannequin`, after GarmentCode's mean body).
-_NECK, _WAIST, _CROTCH = 0.835, 0.632, 0.47
+# Landmarks as fractions of the body's height: the mannequin's, also used for body meshes.
+_NECK, _WAIST, _CROTCH = _LEVELS["neck"], _LEVELS["waist"], _LEVELS["crotch"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -205,7 +206,8 @@ def infer_arrangement(name: str, panel: Panel, height: float = 1.72, pattern: Pa
     A sleeve is turned with its armhole (its edges sewn to the bodice, from `pattern`; else
     its wider end) towards the shoulder. `height`: the body's, m."""
     low = name.lower()
-    tokens = set(re.split(r"[^a-z]+", low)) | {panel.label.lower()}
+    words = set(re.split(r"[^a-z]+", low))
+    tokens = words | {panel.label.lower()}
     side = "left" if ("left" in low or tokens & {"l"}) else "right" if ("right" in low or tokens & {"r"}) else None
     back = "back" in low or bool(tokens & {"b", "btorso", "bsleeve", "bskirt"})
     angle = 180.0 if back else 0.0
@@ -214,7 +216,7 @@ def infer_arrangement(name: str, panel: Panel, height: float = 1.72, pattern: Pa
             raise PatternError(f"panel {name!r}: cannot tell which arm it dresses (put left or right in its "
                                  "name, or give it a placement or an Arrangement)")
         return Arrangement(f"{side}_arm", angle, 0.0, _sleeve_turn(name, panel, pattern), outside=not back)
-    if "pant" in low or "trouser" in low or "leg" in set(re.split(r"[^a-z]+", low)):
+    if "pant" in low or "trouser" in low or "leg" in words:
         if side is None:
             raise PatternError(f"panel {name!r}: cannot tell which leg it dresses (put left or right in its "
                                  "name, or give it a placement or an Arrangement)")
@@ -381,11 +383,11 @@ def arrange(pattern: Pattern, body=None, *, arrangement: dict | None = None, wra
     # round it at one height (a front and a back) must fit side by side, or they overlap
     # where they meet (a garment is wider than the body it dresses).
     hugs = {name: _hug(sdf, part, place, offset) for name, (part, place, _) in jobs.items()}
+    extents = {name: _extent(part, *place(hugs[name])[:2]) for name, (part, place, _) in jobs.items()}
     radius = {}
-    for name, (part, place, _) in jobs.items():
-        _, lo, hi = _extent(part, *place(hugs[name])[:2])
-        beside = [_extent(p, *pl(hugs[n])[:2]) for n, (p, pl, _) in jobs.items() if p is part]
-        around = sum(w for w, l, h in beside if l < hi and lo < h)
+    for name, (part, _, _) in jobs.items():
+        _, lo, hi = extents[name]
+        around = sum(w for n, (w, l, h) in extents.items() if jobs[n][0] is part and l < hi and lo < h)
         radius[part.name] = max(radius.get(part.name, 0.0), hugs[name], around / (2 * math.pi))
     panels = dict(pattern.panels)
     for name, (part, place, placement) in jobs.items():

@@ -250,8 +250,7 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     if coarse is not None and not (np.isfinite(coarse) and coarse > 0):
         raise ValueError(f"the coarse spacing must be a positive length in metres, got {coarse}")
     start = time.perf_counter()
-    if wrap or not all(panel.placed for panel in pattern.panels.values()):
-        pattern = arrange(pattern, body, wrap=wrap)
+    pattern = arrange(pattern, body, wrap=wrap)  # the pattern itself if nothing is to arrange
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution)
     options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
