@@ -9,6 +9,7 @@ storage layout of the stiffness matrix (banded or sparse). Physical parameters l
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -27,6 +28,7 @@ from .elements import AbstractSprings, StretchShear
 from .fabric import GRAVITY, Fabric
 from .mesh import Cloth, MeshError
 from .sparse import SparseLayout
+from .tethers import Tethers
 
 
 BANDED_LIMIT = 2e9
@@ -66,6 +68,8 @@ class Scene(eqx.Module):
         creases: pressed folds (`Creases`: a pleat's folds) or None.
         contact: colliders and penalty, or None.
         self_collision: the barrier between the cloth's own layers (`SelfCollision`), or None.
+        tethers: springs pulling particles to fixed points (`Tethers`: a guide towards a
+            scan), or None (see `tethered`).
         gravity: (3,) gravitational acceleration, m/s² (lab scenes: (0, 0, −9.80665)).
         edges, edge_rest: (E, 2) mesh edges and their rest lengths (m), for strain limits.
         is_free: (N,) mask of the particles that move.
@@ -92,6 +96,7 @@ class Scene(eqx.Module):
     creases_slots: Int[Array, "E 18 18"] | None
     contact_slots: Int[Array, "n 3 3"] | None
     diagonal_slots: Int[Array, " m"]
+    tethers: Tethers | None = None
 
     @classmethod
     def build(
@@ -312,6 +317,20 @@ class Scene(eqx.Module):
             return self
         return eqx.tree_at(lambda s: s.self_collision, self, self.self_collision.with_candidates(x))
 
+    def tethered(self, targets: ArrayLike | None, stiffness: float = 1e4, weight: ArrayLike | None = None) -> "Scene":
+        """The scene with every particle pulled towards `targets` (N, 3) m by `Tethers` of
+        `stiffness` N/m³ (and per-particle `weight`), or without tethers for targets None."""
+        if targets is None:
+            return dataclasses.replace(self, tethers=None)
+        targets = jnp.asarray(targets, dtype=float)
+        if targets.shape != self.positions.shape:
+            raise ValueError(f"tether targets must have shape {self.positions.shape}, got {targets.shape}")
+        slots = self.contact_slots
+        if slots is None:  # the same slots the contact's per-particle blocks use
+            n = int(self.free.shape[0])
+            slots = to_device(self.layout.element_slots(3 * np.arange(n)[:, None] + np.arange(3)))
+        return dataclasses.replace(self, tethers=Tethers(targets, stiffness, weight), contact_slots=slots)
+
     def mass(self, fabric: Fabric) -> Float[Array, " N"]:
         """Particle masses, kg."""
         return fabric.density * self.area
@@ -327,6 +346,8 @@ class Scene(eqx.Module):
             e = e + self.contact.energy(x, self.area)
         if self.self_collision is not None:
             e = e + self.self_collision.energy(x, self.area)
+        if self.tethers is not None:
+            e = e + self.tethers.energy(x, self.area)
         return e
 
     def potential_energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
@@ -367,6 +388,9 @@ class Scene(eqx.Module):
         if self.self_collision is not None:
             blocks = self.self_collision.tangent_stiffness(x, self.area)
             flat = flat.at[self.contact_slots].add(blocks[self.free])
+        if self.tethers is not None:
+            blocks = self.tethers.tangent_stiffness(self.area[self.free], self.tethers.weight[self.free])
+            flat = flat.at[self.contact_slots].add(blocks)
         # Without the barrier XLA fuses the scatter into every consumer of the blocks and
         # recomputes it there (20× slower factorisation).
         return jax.lax.optimization_barrier(flat)

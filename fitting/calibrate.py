@@ -46,7 +46,7 @@ from clothjax.drape import atomic_path, fabric_attributes, fabric_from_attribute
 
 from .parameters import AXES, LIMIT, Parameters, check_free
 from .threads import default_threads, each
-from .terms import Term, make_terms, mesh_chosen, refold, reseeded, run_scene
+from .terms import Term, make_terms, mesh_chosen, refold
 
 UNIDENTIFIABLE = 0.5
 """Relative standard error above which a parameter is reported as not identifiable."""
@@ -636,11 +636,13 @@ def _discretisation_error(problem: Problem, x: np.ndarray, hessian: np.ndarray,
 
 def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarray, weight: np.ndarray,
                      cov: np.ndarray, repeats: int) -> tuple[np.ndarray, int]:
-    """Covariance of x due to where a Cusick specimen's folds fell, and the drapes it took.
+    """Covariance of x due to where a Cusick specimen's folds fell (or a garment's came to
+    rest), and the drapes it took.
 
     The measured drape is one of many fold patterns the fabric can form, and the fitted
     parameters are those that make the simulated pattern match it. Each Cusick term is
-    re-simulated at the optimum from `repeats` fresh start ripples (other seeds); the
+    re-simulated at the optimum from `repeats` fresh start ripples (other seeds), each
+    garment term from its scan with fresh noise (`Term.repeat`); the
     Gauss–Newton step each changed residual vector would cause, δx_k = −(JᵀJ)⁻¹ Jᵀ Δr_k,
     is the refit that pattern would give. Their sample covariance (the fitted pattern
     counting as one more sample, δx = 0) is added to the measurement covariance. The
@@ -653,12 +655,10 @@ def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarr
         return out, 0
     fabric = problem.params.fabric(jnp.asarray(x))
     for term, rows in zip(problem.terms, problem.term_rows()):
-        if term.start is None:
+        if term.start is None and term.setup is None:
             continue
         steps = [np.zeros(P)]
-        # seeds far from the ones the noise estimate and the measurement used
-        repeated = each(lambda k: run_scene(term.scene, fabric, reseeded(term.kwargs, 1000 + k)),
-                        range(1, repeats + 1), problem.threads)
+        repeated = each(lambda k: term.repeat(fabric, k), range(1, repeats + 1), problem.threads)
         for drape in repeated:
             n += 1
             rk = np.asarray(term.residuals(drape))
@@ -837,6 +837,11 @@ def fit_joint(
         terms.extend(made)
         # a mesh the user chose is kept (its discretisation error is still estimated)
         mesh_given.extend([mesh_chosen(kwargs)] * len(made))
+    if any(t.scene == "garment" for t in terms):
+        # A sparse factor is taken as done with once solved with (`sparse._Pattern`), so two
+        # solves of one garment's mesh at once would reuse each other's factors; and one
+        # garment's solve keeps both cores busy by itself.
+        threads = 1
     problem = Problem(params, tuple(terms), threads=threads)
     x0 = np.zeros(params.size)
     _warn_single_strip(problem)

@@ -34,13 +34,16 @@ from clothjax import Drape, Fabric, lab
 from clothjax.fabric import KES_B, KES_G
 
 from . import losses
-from .targets import (KES, LAB_NUMBERS, BendingLength, DrapeCoefficient, ForceExtension, ShadowContour, ShearAngles,
-                      check_units, load_target)
+from .garments import TETHER, GarmentSetup, garment_drape
+from .targets import (KES, LAB_NUMBERS, BendingLength, DrapeCoefficient, ForceExtension, PointCloud, ShadowContour,
+                      ShearAngles, check_units, load_target)
 from .threads import each
 
-SCENES = ("cantilever", "cusick", "tensile", "bias", "kes")
+SCENES = ("cantilever", "cusick", "tensile", "bias", "kes", "garment")
 """The built-in scenes. "kes" simulates nothing: the Kawabata instruments measure the
-fabric's stiffness itself, and a `KES` reading is compared with the fabric's values."""
+fabric's stiffness itself, and a `KES` reading is compared with the fabric's values.
+"garment" is a sewn garment (`garment=` a `clothjax.garment.SewnGarment`) against its
+registered scan (`fitting.garments`)."""
 
 PULL_SCENES = ("tensile", "bias")
 """The scenes that pull a specimen between two clamps (`lab.tensile`, `lab.bias_extension`)."""
@@ -88,7 +91,8 @@ def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, 
     `start`: for a lab scene, a start shape to continue from (see `lab.cusick`); with
     `solved`, the equilibrium itself, settled earlier: the drape is then only checked
     there, which gives its implicit gradient without the solver (`settle`'s max_steps=0).
-    `setup`: a cantilever's or tensile test's (cloth, scene) as data (see `Term.shared`)."""
+    `setup`: a cantilever's or tensile test's (cloth, scene) as data (see `Term.shared`),
+    or a garment's `GarmentSetup` (needed)."""
     kw = dict(kwargs)
     if solved:
         kw["max_steps"] = 0
@@ -102,6 +106,8 @@ def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, 
         return lab.bias_extension(fabric, throw=False, start=start, **kw)
     if scene == "kes":
         return _fabric_only(fabric)
+    if scene == "garment":
+        return garment_drape(fabric, setup, start if solved else None, **kw)
     return scene(fabric, **kw)
 
 
@@ -159,6 +165,8 @@ class Term(eqx.Module):
             patterns of the multistable specimen).
         nodes: for a Cusick shadow contour, its number of folds (−1 if not known, as for a
             scan): `refold` forms folds with this count where it can.
+        setup: for a garment, the sewn garment and its scan (`GarmentSetup`), passed to the
+            compiled programs as data (`shared`).
     """
 
     scene: str | Callable = eqx.field(static=True)
@@ -168,6 +176,7 @@ class Term(eqx.Module):
     noise: Float[Array, ""]
     start: Float[Array, "N 3"] | None = None
     nodes: Int[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(-1))
+    setup: GarmentSetup | None = None
 
     @property
     def size(self) -> int:
@@ -187,9 +196,25 @@ class Term(eqx.Module):
         """The drape at `fabric`. `settled`: its equilibrium, solved earlier by `drape(fabric)`
         (lab scenes only): not solved again, only differentiated (see `run_scene`).
         `setup`: the scene as data, with the term from `shared`."""
+        setup = self.setup if setup is None else setup
         if settled is None:
             return run_scene(self.scene, fabric, self.kwargs, self.start, setup=setup)
         return run_scene(self.scene, fabric, self.kwargs, settled, solved=True, setup=setup)
+
+    def repeat(self, fabric: Fabric, k: int) -> Drape | None:
+        """The drape at `fabric` in the k-th (k ≥ 1) other chance outcome of the test, or
+        None where chance does not shape it. Cusick: another fold pattern (the seed moved
+        on by 1000 + k, far from those the noise estimate and the measurement used). A
+        garment: the drape from its scan with fresh noise of the stated size added to the
+        tethers' targets (where its folds come to rest depends on the start's noise,
+        `fitting.garments`); the residuals are still taken against the scan itself."""
+        if self.start is not None:
+            return run_scene(self.scene, fabric, reseeded(self.kwargs, 1000 + k))
+        if self.scene != "garment":
+            return None
+        scan = self.setup.scan
+        noisy = scan + float(self.noise) * np.random.default_rng(1000 + k).normal(size=scan.shape)
+        return run_scene(self.scene, fabric, self.kwargs, setup=eqx.tree_at(lambda s: s.scan, self.setup, noisy))
 
     def shared(self) -> tuple["Term", tuple | None]:
         """The term as a compiled evaluator takes it: (term, setup).
@@ -199,7 +224,10 @@ class Term(eqx.Module):
         element counts), so strips of every length, width and grain with the same element
         counts share one compiled gradient. A tensile test's mesh and scene for its grain
         (`lab.pull_scene`) become data likewise, so that the warp and weft tests of one
-        specimen size share theirs. Other scenes: (self, None)."""
+        specimen size share theirs. A garment's `GarmentSetup` is data already. Other
+        scenes: (self, None)."""
+        if self.setup is not None:
+            return dataclasses.replace(self, setup=None), self.setup
         if self.scene == "tensile":
             kw = dict(self.kwargs)
             direction = kw.pop("direction", "warp")
@@ -409,6 +437,8 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float, threads:
     noise = float(kwargs.pop("noise", noise))
     if not (np.isfinite(noise) and noise > 0):
         raise ValueError(f"noise must be a positive distance in metres, got {noise}")
+    if scene == "garment":
+        return _garment_term(target, kwargs, noise)
     if scene in PULL_SCENES:
         extension = kwargs.get("extension")
         if extension is None or np.ndim(extension) != 0:
@@ -435,6 +465,32 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float, threads:
     data = np.asarray(shadow_quantiles(jnp.asarray(radii)))
     noise = float(np.hypot(noise, fold_spread(scene, start, kwargs, drape, threads=threads, seeds=fold_seeds)))
     return Term(scene, items, "contour", jnp.asarray(data), jnp.asarray(noise), continue_from, jnp.asarray(nodes))
+
+
+GARMENT_OPTIONS = ("tether", "max_steps")
+"""The garment scene's own keyword arguments (see `garments.garment_drape`)."""
+
+
+def _garment_term(target, kwargs: dict, noise: float) -> Term:
+    """A sewn garment (kwargs' "garment") against its registered scan (`fitting.garments`)."""
+    sewn = kwargs.pop("garment", None)
+    if sewn is None or not hasattr(sewn, "mesh"):
+        raise ValueError("the garment scene needs garment= the garment sewn on its body "
+                         "(a clothjax.garment.SewnGarment, from clothjax.garment.sew)")
+    unknown = sorted(set(kwargs) - set(GARMENT_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown arguments of the garment scene: {', '.join(unknown)} "
+                         f"(it takes {', '.join(GARMENT_OPTIONS)})")
+    tether = kwargs.get("tether", TETHER)
+    if not (np.isfinite(tether) and tether > 0):
+        raise ValueError(f"tether must be a positive stiffness in N/m³, got {tether}")
+    target = load_target(target)
+    if not isinstance(target, PointCloud):
+        raise ValueError("a garment is fitted to a 3D scan (points), not to a shadow contour")
+    check_units(target, float(np.ptp(np.asarray(sewn.positions), axis=0).max()), what="the sewn garment")
+    setup = GarmentSetup.from_sewn(sewn, target.points)
+    return Term("garment", tuple(sorted(kwargs.items())), "points", jnp.asarray(target.points), jnp.asarray(noise),
+                setup=setup)
 
 
 def scan_bending_length(points: np.ndarray, length: float) -> float:

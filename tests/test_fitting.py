@@ -270,3 +270,25 @@ def test_cusick_stderr_includes_the_fold_pattern(cotton):
 def test_not_converged_is_reported(cotton, strips):
     result = fitting.fit("cantilever", scan(strips["warp"]), fabric=cotton.replace(bend=cotton.bend * 3), maxiter=1)
     assert not result.converged and "did not converge" in result.message
+
+
+# ------------------------------------------------------------------------------ garments
+class _Sewn:
+    """Stands in for a sewn garment of 4 particles where only the checks look at it."""
+
+    mesh = type("Mesh", (), {"n_particles": 4})()
+    positions = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 0.5]])
+    scene = None
+
+
+@pytest.mark.parametrize("kwargs,target,match", [
+    ({}, _Sewn.positions, "needs garment="),
+    ({"garment": _Sewn(), "length": 0.1}, _Sewn.positions, "unknown arguments of the garment scene: length"),
+    ({"garment": _Sewn(), "tether": -1.0}, _Sewn.positions, "tether must be a positive"),
+    ({"garment": _Sewn()}, np.full(360, 0.1), "3D scan"),
+    ({"garment": _Sewn()}, _Sewn.positions[[0, 1, 2, 3, 3]], r"registered to the sewn garment: one point per particle, \(4, 3\)"),
+    ({"garment": _Sewn()}, 1e3 * _Sewn.positions, "millimetres"),
+])
+def test_garment_fit_bad_input_names_the_problem(cotton, kwargs, target, match):
+    with pytest.raises(ValueError, match=match):
+        fitting.fit("garment", target, fabric=cotton, **kwargs)
