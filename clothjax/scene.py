@@ -317,11 +317,14 @@ class Scene(eqx.Module):
             return self
         return eqx.tree_at(lambda s: s.self_collision, self, self.self_collision.with_candidates(x))
 
-    def tethered(self, targets: ArrayLike | None, stiffness: float = 1e4, weight: ArrayLike | None = None) -> "Scene":
+    def tethered(self, targets: ArrayLike | None, stiffness: ArrayLike | None = None,
+                 weight: ArrayLike | None = None) -> "Scene":
         """The scene with every particle pulled towards `targets` (N, 3) m by `Tethers` of
-        `stiffness` N/m³ (and per-particle `weight`), or without tethers for targets None."""
+        `stiffness` N/m³ (and per-particle `weight`, 0–1), or without tethers for targets None."""
         if targets is None:
             return dataclasses.replace(self, tethers=None)
+        if stiffness is None or (isinstance(stiffness, (int, float)) and not (0 <= stiffness < float("inf"))):
+            raise ValueError(f"tethers need a stiffness: a non-negative number of N/m³, got {stiffness!r}")
         targets = jnp.asarray(targets, dtype=float)
         if targets.shape != self.positions.shape:
             raise ValueError(f"tether targets must have shape {self.positions.shape}, got {targets.shape}")

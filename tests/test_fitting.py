@@ -292,3 +292,24 @@ class _Sewn:
 def test_garment_fit_bad_input_names_the_problem(cotton, kwargs, target, match):
     with pytest.raises(ValueError, match=match):
         fitting.fit("garment", target, fabric=cotton, **kwargs)
+
+
+@pytest.mark.slow
+def test_garment_fit_recovers_bend_from_a_scan_of_the_sewn_skirt(cotton):
+    """Issue 15's garment fit: the skirt sewn in cotton at 2 cm, scanned with 1 mm noise on
+    every particle; sewn again 3× too stiff (another fold pattern, 5 mm RMS away), the fit
+    from there recovers bend within 5 % (measured: +3.9 %, the worst of three scans,
+    `experiments/garment_fit.py`, ± 2.1 %): its standard error counts the drift of the folds."""
+    from clothjax import garment
+
+    skirt = garment.shipped("skirt")
+    truth = garment.sew(skirt, cotton, resolution=0.02)
+    points = truth.positions + np.random.default_rng(0).normal(0.0, 1e-3, truth.positions.shape)
+    start = cotton.replace(bend=3 * cotton.bend)
+    sewn = garment.sew(skirt, start, resolution=0.02)
+    assert np.sqrt(np.mean(np.sum((sewn.positions - truth.positions) ** 2, 1))) > 3e-3
+    result = fitting.fit("garment", points, fabric=start, free=("bend",), garment=sewn, noise=1e-3)
+    assert result.converged, result.message
+    fitted = float(result.values["bend"][0] / cotton.bend[0])
+    assert abs(fitted - 1) < 0.05
+    assert abs(fitted - 1) < 3 * float(result.relative_stderr()["bend"][0])

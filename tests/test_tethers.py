@@ -24,6 +24,8 @@ def test_tether_energy_and_stiffness_are_the_springs():
     targets = np.asarray(scene.positions) + rng.normal(0.0, 1e-3, scene.positions.shape)
     weight = rng.uniform(0.0, 1.0, scene.n_particles)
     tethered = scene.tethered(targets, 2e3, weight)
+    with pytest.raises(ValueError, match="tethers need a stiffness"):
+        scene.tethered(targets)
     x = jnp.asarray(scene.positions) + 1e-3
     area = np.asarray(scene.area)
     expected = 0.5 * 2e3 * np.sum(area * weight * np.sum((np.asarray(x) - targets) ** 2, 1))
@@ -39,7 +41,7 @@ def test_tether_energy_and_stiffness_are_the_springs():
     np.testing.assert_allclose(np.asarray(hessian).reshape(n, n), np.diag(gained[diagonal]), atol=1e-12)
     assert np.abs(np.delete(gained, diagonal)).max() == 0.0
     with pytest.raises(ValueError, match="tether targets must have shape"):
-        scene.tethered(targets[:-1])
+        scene.tethered(targets[:-1], 1e3)
 
 
 def test_a_tethered_strip_stays_at_its_targets_and_released_settles_as_without():
