@@ -294,6 +294,36 @@ def test_garment_fit_bad_input_names_the_problem(cotton, kwargs, target, match):
         fitting.fit("garment", target, fabric=cotton, **kwargs)
 
 
+class _StripAsGarment:
+    """A cantilever strip in a sewn garment's clothes: the garment scene's machinery
+    (tethers, loosening, implicit gradient, repeats) on a scene that solves in seconds."""
+
+    def __init__(self, fabric):
+        cloth, self.scene = lab.cantilever_scene()
+        self.mesh = type("Mesh", (), {"n_particles": cloth.n_particles, "cloth": cloth})()
+        self.positions = np.asarray(cj.settle(self.scene, fabric).positions)
+
+
+def test_garment_scene_fits_a_registered_scan(cotton):
+    """The garment scene on a strip: its scan (the drape at the true bend, 1 mm noise) fitted
+    from 1.5× the bend recovers it within its standard error, which counts the drapes from
+    the scan re-noised; from a noise-free scan at the true fabric, the tethered drape is the
+    scan itself."""
+    from fitting.garments import GarmentSetup, garment_drape
+
+    truth = _StripAsGarment(cotton)
+    exact = garment_drape(cotton, GarmentSetup.from_sewn(truth, truth.positions))
+    np.testing.assert_allclose(exact.positions, truth.positions, atol=1e-9)
+    points = truth.positions + np.random.default_rng(0).normal(0.0, 1e-3, truth.positions.shape)
+    start = cotton.replace(bend=1.5 * cotton.bend)
+    result = fitting.fit("garment", points, fabric=start, free=("bend",), garment=_StripAsGarment(start),
+                         noise=1e-3, discretisation=False)
+    assert result.converged, result.message
+    fitted, sd = float(result.values["bend"][0] / cotton.bend[0]), float(result.relative_stderr()["bend"][0])
+    assert 0 < sd < 0.05
+    assert abs(fitted - 1) < 3 * sd
+
+
 @pytest.mark.slow
 def test_garment_fit_recovers_bend_from_a_scan_of_the_sewn_skirt(cotton):
     """Issue 15's garment fit: the skirt sewn in cotton at 2 cm, scanned with 1 mm noise on
