@@ -6,7 +6,9 @@
     result.save("fit.h5"); result.report("fit.png")
 
 `fit` takes one measurement, `fit_joint` several of one fabric (tensile and bias-extension
-records, warp and weft strips, a Cusick drape; `examples.fit_five` fits all five stiffnesses).
+records, warp and weft strips, a Cusick drape, a registered scan of a sewn garment:
+`fit("garment", scan, garment=sewn, ...)`, see `fitting.garments`; `examples.fit_five`
+fits all five stiffnesses).
 Targets are point clouds, meshes, files, Cusick shadow contours/images
 (`fitting.load_target`), and force–extension records or shear angles (`ForceExtension`,
 `ShearAngles`, `read_readings`), and the numbers labs report: bending lengths, KES-F

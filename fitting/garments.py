@@ -46,7 +46,7 @@ LOOSENING = (1000.0, 100.0, 10.0, 1.0)
 scan first (10³ N/m³: a 1 mm pull holds half a 0.2 kg/m² fabric's weight), then loosened."""
 
 MAX_STEPS = 3000
-"""Newton steps at most in each of the two settles of an evaluation."""
+"""Newton steps at most in each settle of an evaluation."""
 
 
 class GarmentSetup(eqx.Module):
