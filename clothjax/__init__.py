@@ -40,6 +40,6 @@ __all__ = [
     "LRUJit", "cache_directory", "lru_jit", "persistent_cache",
     "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "CREASE_WIDTH", "Capsule", "Cloth", "Collider", "Contact", "Creases", "Drape",
     "Equilibrium", "Fabric", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "SelfCollision", "SettleError", "Sphere", "Springs", "StretchShear", "StructuredBending",
-    "SupportDisc", "Tethers", "SymplecticEuler", "Trajectory", "cloth_term", "crossings", "fold_angles", "garment", "lab", "limit_elongation", "load", "mesh",
+    "SupportDisc", "SymplecticEuler", "Tethers", "Trajectory", "cloth_term", "crossings", "fold_angles", "garment", "lab", "limit_elongation", "load", "mesh",
     "named_fabrics", "point_triangle_distance", "settle", "simulate", "stable_time_step", "sweep", "total_energy", "vector_field",
 ]

@@ -392,7 +392,7 @@ class Scene(eqx.Module):
             blocks = self.self_collision.tangent_stiffness(x, self.area)
             flat = flat.at[self.contact_slots].add(blocks[self.free])
         if self.tethers is not None:
-            blocks = self.tethers.tangent_stiffness(self.area[self.free], self.tethers.weight[self.free])
+            blocks = self.tethers.tangent_stiffness(self.area, self.free)
             flat = flat.at[self.contact_slots].add(blocks)
         # Without the barrier XLA fuses the scatter into every consumer of the blocks and
         # recomputes it there (20× slower factorisation).

@@ -1,18 +1,18 @@
 """Tethers: zero-length springs from the cloth's particles to fixed points in space.
 
-A guide, not physics: `settle` with tethers pulls a drape towards a measured shape (a 3D
-scan), so that the solve lands on the measurement's fold pattern; settling again without
-them leaves the drape at the fabric's own equilibrium on that fold pattern (see
-`clothjax.garment.guided_start`). The energy is ½ k Σ_i A_i w_i |x_i − t_i|² with k a
-pressure per unit distance (N/m³, like the body contact's), A_i the particle's rest area
-and w_i ∈ [0, 1] its weight (0: untethered), so the pull is the same at any mesh resolution.
+A guide more than physics: `settle` with stiff tethers pulls a drape onto a measured shape
+(a 3D scan), so that the solve lands on the measurement's fold pattern, and weak ones hold
+what the fabric does not determine there (a frictionless garment's turn about the body;
+see `fitting.garments`). The energy is ½ k Σ_i A_i w_i |x_i − t_i|² with k a pressure per
+unit distance (N/m³, like the body contact's), A_i the particle's rest area and
+w_i ∈ [0, 1] its weight (0: untethered), so the pull is the same at any mesh resolution.
 """
 
 from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float, Int
 
 
 class Tethers(eqx.Module):
@@ -38,7 +38,7 @@ class Tethers(eqx.Module):
         """½ k Σ A w |x − t|², J, for particles of rest area `area` (m²)."""
         return 0.5 * self.stiffness * jnp.sum(area * self.weight * jnp.sum((x - self.targets) ** 2, axis=1))
 
-    def tangent_stiffness(self, area: Float[Array, " n"], weight: Float[Array, " n"]) -> Float[Array, "n 3 3"]:
-        """Per-particle 3×3 stiffness k A w I (exact: the energy is quadratic), N/m, for the
-        particles of `area` (m²) and `weight`."""
-        return (self.stiffness * area * weight)[:, None, None] * jnp.eye(3)
+    def tangent_stiffness(self, area: Float[Array, " N"], free: Int[Array, " n"]) -> Float[Array, "n 3 3"]:
+        """The 3×3 stiffness k A w I (exact: the energy is quadratic) of each of the particles
+        `free`, N/m, for rest areas `area` (m²)."""
+        return (self.stiffness * area[free] * self.weight[free])[:, None, None] * jnp.eye(3)
