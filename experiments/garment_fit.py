@@ -6,13 +6,14 @@ fabric; its scan is every particle's position plus `--noise` of Gaussian noise o
 coordinate (a registered scan: one point per particle, see `fitting.garments`). The fit
 sews the skirt in the start fabric (the bend `--start` × the true one), then
 `fitting.fit("garment", scan, garment=sewn, free=("bend",))`: every evaluation settles the
-garment tethered to the scan, then released (on the scan's fold pattern), and the loss is
-the scan's robust point-to-surface distances.
+garment from the scan, tethered to it and the tethers loosened to 1 N/m³ (on the scan's
+fold pattern, its turn on the body held), and the loss is the scan's robust
+point-to-surface distances.
 
 Outputs (written atomically): garment_fit.md and .json in --out.
 
-    .venv/bin/python experiments/garment_fit.py                        # skirt, 2 cm, ~5 min
-    .venv/bin/python experiments/garment_fit.py --resolution 0.01
+    .venv/bin/python experiments/garment_fit.py                        # skirt, 2 cm, ~3 min
+    .venv/bin/python experiments/garment_fit.py --resolution 0.01         # ~20 min
 """
 
 from __future__ import annotations
