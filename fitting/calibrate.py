@@ -1003,10 +1003,13 @@ def fit(scene: str | Callable, target, *, fabric: Fabric, free: Sequence[str] | 
     """Fit the free parameters of `fabric` to one measurement.
 
     Args:
-        scene: "cantilever", "cusick", or a callable `fabric -> Drape` (your own scene).
+        scene: "cantilever", "cusick", "tensile", "bias", "garment" (with `garment=` the
+            `SewnGarment`, see `fitting.garments`), or a callable `fabric -> Drape` (your
+            own scene).
         target: an (M, 3) point cloud in m, a `trimesh.Trimesh`, a path (.ply, .obj, .stl,
             .xyz/.csv, .h5), or for Cusick a shadow contour (r(θ) radii in m, a
-            `ShadowContour`, or a shadow image path with `pixel_size=` m per pixel).
+            `ShadowContour`, or a shadow image path with `pixel_size=` m per pixel). For
+            a garment, its registered scan: (N, 3), one point per particle.
         fabric: start values; parameters not in `free` stay fixed.
         free: names from `fitting.FREE`, e.g. ("bend",) or ("bend_warp", "bend_weft", "shear").
         **scene_kwargs: passed to the scene (e.g. length=, width=, direction=, seed=).
