@@ -484,6 +484,9 @@ def _garment_term(target, kwargs: dict, noise: float) -> Term:
     tether = kwargs.get("tether", TETHER)
     if not (np.isfinite(tether) and tether > 0):
         raise ValueError(f"tether must be a positive stiffness in N/m³, got {tether}")
+    steps = kwargs.get("max_steps", 1)
+    if not (isinstance(steps, (int, np.integer)) and steps >= 1):
+        raise ValueError(f"max_steps must be a whole number of Newton steps, at least 1, got {steps!r}")
     target = load_target(target)
     if not isinstance(target, PointCloud):
         raise ValueError("a garment is fitted to a 3D scan (points), not to a shadow contour")

@@ -285,6 +285,7 @@ class _Sewn:
     ({}, _Sewn.positions, "needs garment="),
     ({"garment": _Sewn(), "length": 0.1}, _Sewn.positions, "unknown arguments of the garment scene: length"),
     ({"garment": _Sewn(), "tether": -1.0}, _Sewn.positions, "tether must be a positive"),
+    ({"garment": _Sewn(), "max_steps": 0}, _Sewn.positions, "max_steps must be a whole number"),
     ({"garment": _Sewn()}, np.full(360, 0.1), "3D scan"),
     ({"garment": _Sewn()}, _Sewn.positions[[0, 1, 2, 3, 3]], r"registered to the sewn garment: one point per particle, \(4, 3\)"),
     ({"garment": _Sewn()}, 1e3 * _Sewn.positions, "millimetres"),
