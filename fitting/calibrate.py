@@ -655,7 +655,7 @@ def _fold_covariance(problem: Problem, x: np.ndarray, r: np.ndarray, J: np.ndarr
         return out, 0
     fabric = problem.params.fabric(jnp.asarray(x))
     for term, rows in zip(problem.terms, problem.term_rows()):
-        if term.start is None and term.setup is None:
+        if not term.repeatable:
             continue
         steps = [np.zeros(P)]
         repeated = each(lambda k: term.repeat(fabric, k), range(1, repeats + 1), problem.threads)

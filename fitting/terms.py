@@ -201,17 +201,24 @@ class Term(eqx.Module):
             return run_scene(self.scene, fabric, self.kwargs, self.start, setup=setup)
         return run_scene(self.scene, fabric, self.kwargs, settled, solved=True, setup=setup)
 
+    @property
+    def repeatable(self) -> bool:
+        """Whether chance shapes the drape, so that `repeat` gives other outcomes: a Cusick
+        drape continuing from its folds, a garment settled from its scan."""
+        return self.start is not None or self.setup is not None
+
     def repeat(self, fabric: Fabric, k: int) -> Drape | None:
         """The drape at `fabric` in the k-th (k ≥ 1) other chance outcome of the test, or
-        None where chance does not shape it. Cusick: another fold pattern (the seed moved
-        on by 1000 + k, far from those the noise estimate and the measurement used). A
-        garment: the drape from its scan with fresh noise of the stated size added to the
-        tethers' targets (where its folds come to rest depends on the start's noise,
-        `fitting.garments`); the residuals are still taken against the scan itself."""
+        None where chance does not shape it (`repeatable`). Cusick: another fold pattern
+        (the seed moved on by 1000 + k, far from those the noise estimate and the
+        measurement used). A garment: the drape from its scan with fresh noise of the
+        stated size added to the tethers' targets (where its folds come to rest depends on
+        the start's noise, `fitting.garments`); the residuals are still taken against the
+        scan itself."""
+        if not self.repeatable:
+            return None
         if self.start is not None:
             return run_scene(self.scene, fabric, reseeded(self.kwargs, 1000 + k))
-        if self.scene != "garment":
-            return None
         scan = self.setup.scan
         noisy = scan + float(self.noise) * np.random.default_rng(1000 + k).normal(size=scan.shape)
         return run_scene(self.scene, fabric, self.kwargs, setup=eqx.tree_at(lambda s: s.scan, self.setup, noisy))
@@ -484,9 +491,8 @@ def _garment_term(target, kwargs: dict, noise: float) -> Term:
     tether = kwargs.get("tether", TETHER)
     if not (np.isfinite(tether) and tether > 0):
         raise ValueError(f"tether must be a positive stiffness in N/m³, got {tether}")
-    steps = kwargs.get("max_steps", 1)
-    if not (isinstance(steps, (int, np.integer)) and steps >= 1):
-        raise ValueError(f"max_steps must be a whole number of Newton steps, at least 1, got {steps!r}")
+    if "max_steps" in kwargs and not (isinstance(kwargs["max_steps"], (int, np.integer)) and kwargs["max_steps"] >= 1):
+        raise ValueError(f"max_steps must be a whole number of Newton steps, at least 1, got {kwargs['max_steps']!r}")
     target = load_target(target)
     if not isinstance(target, PointCloud):
         raise ValueError("a garment is fitted to a 3D scan (points), not to a shadow contour")
