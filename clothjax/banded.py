@@ -67,9 +67,17 @@ class BandedLayout(eqx.Module):
     def zeros(self) -> Float[Array, " size"]:
         return jnp.zeros(self.size)
 
-    def factorise(self, flat: Float[Array, " size"]) -> "BandedCholesky":
-        """The Cholesky factor of the matrix stored in `flat` (see `cholesky`)."""
+    def factorise(self, flat: Float[Array, " size"], replaces: Array | None = None) -> "BandedCholesky":
+        """The Cholesky factor of the matrix stored in `flat` (see `cholesky`). `replaces`
+        is ignored: a banded factor is an array of the program, nothing to hand back (as
+        is `release`; the sparse layout's factors live on the host)."""
         return cholesky(self, flat)
+
+    def no_factor(self) -> Array:
+        return jnp.zeros((0,), jnp.int64)
+
+    def release(self, token: Array, after: Array) -> Array:
+        return after
 
     def abs_row_sums(self, flat: Float[Array, " size"]) -> Float[Array, " n"]:
         """Σ_q |A_pq| for every row p (Gershgorin bounds)."""
@@ -166,6 +174,11 @@ class BandedCholesky(eqx.Module):
 
     factor: Float[Array, "n b1"]
     ok: Array  # False if the matrix was not positive definite
+
+    @property
+    def token(self) -> Array:
+        """Nothing: see `BandedLayout.factorise`."""
+        return jnp.zeros((0,), jnp.int64)
 
     def solve(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
         """A⁻¹ b."""

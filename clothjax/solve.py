@@ -262,26 +262,29 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
         return q, e, g, mu, step, done
 
     def cond(state):
-        q, e, g, mu, step, done = state
+        q, e, g, mu, step, done, _ = state
         return ~done & (step < max_steps) & (mu < 1e30)
 
     constant = scene.constant_stiffness(fabric)
 
     def body(state):
-        q, e, g, mu, step, _ = state
+        q, e, g, mu, step, _, previous = state
         x = scene.expand(q)
         stiffness = scene.with_contacts(x).tangent_stiffness(x, fabric, constant)
-        factor = layout.factorise(stiffness.at[scene.diagonal_slots].add(mu * mdiag.reshape(-1)))
+        # in place of the last step's factor: each solve holds one factor at a time, its own
+        factor = layout.factorise(stiffness.at[scene.diagonal_slots].add(mu * mdiag.reshape(-1)), replaces=previous)
         return lax.cond(
             factor.ok,
             lambda: inner(q, e, g, mu, factor, step),
             lambda: (q, e, g, 4.0 * mu, step + 1, jnp.asarray(False)),
-        )
+        ) + (factor.token,)
 
     done0 = jnp.max(jnp.abs(g0)) <= atol
     if max_steps == 0:  # only check q0: a small program (see `settle`)
         return q0, jnp.asarray(0), jnp.max(jnp.abs(g0)), done0
-    q, e, g, mu, step, done = lax.while_loop(cond, body, (q0, e0, g0, mu0, jnp.asarray(0), done0))
+    state = (q0, e0, g0, mu0, jnp.asarray(0), done0, layout.no_factor())
+    q, e, g, mu, step, done, last = lax.while_loop(cond, body, state)
+    q = layout.release(last, q)
     return q, step, jnp.max(jnp.abs(g)), done
 
 
@@ -326,7 +329,7 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     shift = 1e-8 * jnp.max(jnp.abs(stiffness))
     factor = lax.cond(
         factor.ok, lambda: factor,
-        lambda: scene.layout.factorise(stiffness.at[scene.diagonal_slots].add(shift)),
+        lambda: scene.layout.factorise(stiffness.at[scene.diagonal_slots].add(shift), replaces=factor.token),
     )
     structure = jax.eval_shape(lambda: q_star)
     hessian = lx.JacobianLinearOperator(
@@ -342,7 +345,7 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
         hessian, q_bar, lx.CG(rtol=1e-10, atol=0.0, max_steps=100),
         options={"preconditioner": preconditioner, "y0": lam0}, throw=False,
     )
-    lam = solution.value
+    lam = scene.layout.release(factor.token, solution.value)
     _, vjp = eqx.filter_vjp(lambda p: grad_q(q_star, p), params)
     (cotangent,) = vjp(lam)
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)

@@ -15,10 +15,12 @@ fixed degrees of freedom), so element matrices are scattered into it with `.at[s
 exactly as into the banded storage. The symbolic analysis (ordering and elimination tree)
 is done once per sparsity pattern; each Newton step only refactorises numerically.
 
-The factors live on the host. `cholesky` returns a handle to one of a small pool of
-CHOLMOD factors kept per pattern; solves check that the handle's factor has not been
-reused since (a batch with more live factors than the pool raises instead of solving
-with the wrong matrix). Like the banded solver, it is never differentiated, works under
+The factors live on the host. `cholesky` returns a handle to one of a pool of CHOLMOD
+factors kept per pattern. A factor stays its caller's until the caller hands it back:
+`release`, or a factorisation that `replaces` it (the next Newton step's), so solves
+running at once on one mesh (fits on several threads) each keep their own. Solves check
+that the handle's factor has not been reused since (more live factors than the pool
+raise instead of solving with the wrong matrix). Like the banded solver, it is never differentiated, works under
 `jit` and `vmap` (one call per batch member), and is called as an XLA FFI target
 (`clothjax.hostcall`), so the programs that call it can be cached across processes: the
 program names its pattern by a digest of the pattern's structure, which every process
@@ -40,6 +42,11 @@ from .hostcall import HostFunction, Interned, digest
 POOL_SIZE = 64
 """Factors kept per sparsity pattern (live at once: one per drape of a vmapped batch)."""
 
+KEPT = 8
+"""Factors a pattern keeps before it reuses ones that were never handed back but have been
+solved with (code that factorises without `release`): the settle and gradient solves
+release theirs, so this bounds the memory of other callers, not theirs."""
+
 
 class _Pattern:
     """The host side of a sparsity pattern: lower-triangle CSC structure, the CHOLMOD
@@ -52,7 +59,8 @@ class _Pattern:
         self.keys = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr)) * n + indices
         self.lock = threading.Lock()
         self.matrix = None
-        self.factors: list = []  # [CHOLMOD factor, generation, last use, solved with since]
+        # [CHOLMOD factor, generation, last use, solved with since, handed back]
+        self.factors: list = []
         self.clock = 0
 
     def _cholmod_matrix(self):
@@ -66,8 +74,29 @@ class _Pattern:
             self.view = np.asarray(memoryview(self.values)).reshape(-1)  # writable alias of `values`
         return self.matrix
 
-    def factorise(self, values: np.ndarray) -> tuple[int, int, bool]:
-        """Factorise the matrix with these (lower CSC) values: (slot, generation, ok)."""
+    def _owned(self, slot: int, generation: int) -> bool:
+        return 0 <= slot < len(self.factors) and self.factors[slot][1] == generation
+
+    def _free_slot(self, replaces: tuple[int, int]) -> int | None:
+        """The slot for a new factor: the one it replaces, else a handed-back one, else (once
+        the pool holds `KEPT`) one solved with and never handed back, else a new one, else the
+        least recently used (whose owner's next solve then raises). None: append one."""
+        if self._owned(*replaces):
+            return replaces[0]
+        by_age = lambda ks: min(ks, key=lambda k: self.factors[k][2])
+        back = [k for k, entry in enumerate(self.factors) if entry[4]]
+        if back:
+            return by_age(back)
+        used = [k for k, entry in enumerate(self.factors) if entry[3]]
+        if used and len(self.factors) >= KEPT:
+            return by_age(used)
+        if len(self.factors) < POOL_SIZE:
+            return None
+        return by_age(range(len(self.factors)))
+
+    def factorise(self, values: np.ndarray, replaces: tuple[int, int] = (-1, -1)) -> tuple[int, int, bool]:
+        """Factorise the matrix with these (lower CSC) values, in the slot of the factor
+        `replaces` (slot, generation) if that is still the caller's: (slot, generation, ok)."""
         from cvxopt import cholmod
 
         with self.lock:
@@ -75,25 +104,26 @@ class _Pattern:
             self.view[:] = values
             a.V = self.values
             self.clock += 1
-            # A factor that has been solved with since it was made is taken to be done with
-            # (Newton steps and gradients use one factor at a time); a burst of
-            # factorisations with no solves between (a vmapped batch) grows the pool.
-            done = [k for k, entry in enumerate(self.factors) if entry[3]]
-            if done or len(self.factors) >= POOL_SIZE:
-                slot = min(done or range(len(self.factors)), key=lambda k: self.factors[k][2])
-            else:
-                self.factors.append([cholmod.symbolic(a, uplo="L"), 0, 0, False])
+            slot = self._free_slot(replaces)
+            if slot is None:
+                self.factors.append([cholmod.symbolic(a, uplo="L"), 0, 0, False, False])
                 slot = len(self.factors) - 1
             entry = self.factors[slot]
             entry[1] += 1
             entry[2] = self.clock
-            entry[3] = False
+            entry[3] = entry[4] = False
             try:
                 cholmod.numeric(a, entry[0])
                 ok = True
             except ArithmeticError:  # not positive definite
                 ok = False
             return slot, entry[1], ok
+
+    def release(self, slot: int, generation: int) -> None:
+        """Hand the factor back (a no-op if it has been reused already)."""
+        with self.lock:
+            if self._owned(slot, generation):
+                self.factors[slot][4] = True
 
     def solve(self, slot: int, generation: int, b: np.ndarray) -> np.ndarray:
         from cvxopt import cholmod, matrix
@@ -103,7 +133,8 @@ class _Pattern:
             if entry[1] != generation:
                 raise RuntimeError(
                     f"a sparse Cholesky factor was reused while still needed: more than {POOL_SIZE} "
-                    "factorisations of one mesh are live at once (split the vmapped batch)")
+                    "factorisations of one mesh were live at once (split the vmapped batch, or hand "
+                    "factors back with SparseLayout.release)")
             entry[2] = self.clock
             entry[3] = True
             x = matrix(np.ascontiguousarray(b, dtype=np.float64))
@@ -121,10 +152,16 @@ def _intern(n: int, indptr: np.ndarray, indices: np.ndarray) -> _Pattern:
 
 
 def _host_factorise(args, results):
-    (key, values), (handle, ok) = args, results
-    slot, generation, good = _PATTERNS[key].factorise(values[:-1])
+    (key, replaces, values), (handle, ok) = args, results
+    slot, generation, good = _PATTERNS[key].factorise(values[:-1], (int(replaces[0]), int(replaces[1])))
     handle[...] = (slot, generation)
     ok[...] = good
+
+
+def _host_release(args, results):
+    (key, handle, after), (out,) = args, results
+    _PATTERNS[key].release(int(handle[0]), int(handle[1]))
+    out[...] = after
 
 
 def _host_solve(args, results):
@@ -134,6 +171,10 @@ def _host_solve(args, results):
 
 _factorise = HostFunction("clothjax_cholmod_factorise", _host_factorise)
 _solve = HostFunction("clothjax_cholmod_solve", _host_solve)
+_release = HostFunction("clothjax_cholmod_release", _host_release)
+
+NO_FACTOR = (-1, -1)
+"""The handle of no factor (`SparseLayout.factorise(replaces=...)` of a first factorisation)."""
 
 
 class SparseLayout(eqx.Module):
@@ -195,9 +236,20 @@ class SparseLayout(eqx.Module):
     def zeros(self) -> Float[Array, " size"]:
         return jnp.zeros(self.size)
 
-    def factorise(self, flat: Float[Array, " size"]) -> "SparseCholesky":
-        """The Cholesky factor of the matrix stored in `flat` (see `sparse_cholesky`)."""
-        return sparse_cholesky(self, flat)
+    def factorise(self, flat: Float[Array, " size"], replaces: Int[Array, "2"] | None = None) -> "SparseCholesky":
+        """The Cholesky factor of the matrix stored in `flat` (see `sparse_cholesky`), in
+        place of the factor whose `token` is `replaces` (which its caller is done with)."""
+        return sparse_cholesky(self, flat, replaces)
+
+    def no_factor(self) -> Int[Array, "2"]:
+        """The token of no factor: `replaces` of a first factorisation."""
+        return jnp.asarray(NO_FACTOR, jnp.int64)
+
+    def release(self, token: Int[Array, "2"], after: Array) -> Array:
+        """Hand the factor `token` back once `after` has been computed; returns `after`
+        (use the result, so that the release happens then)."""
+        key = jnp.asarray(self.pattern.key, jnp.int64)
+        return _release(jax.ShapeDtypeStruct(after.shape, after.dtype), key, token, after)
 
     def abs_row_sums(self, flat: Float[Array, " size"]) -> Float[Array, " n"]:
         """Σ_q |A_pq| for every row p (Gershgorin bounds)."""
@@ -216,16 +268,23 @@ class SparseCholesky(eqx.Module):
     handle: Int[Array, "2"]  # (slot in the pattern's pool, generation)
     ok: Array  # False if the matrix was not positive definite
 
+    @property
+    def token(self) -> Int[Array, "2"]:
+        """What names this factor to `SparseLayout.factorise(replaces=)` and `release`."""
+        return self.handle
+
     def solve(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
         """A⁻¹ b."""
         key = jnp.asarray(self.layout.pattern.key, jnp.int64)
         return _solve(jax.ShapeDtypeStruct(b.shape, jnp.float64), key, self.handle, b.astype(jnp.float64))
 
 
-def sparse_cholesky(layout: SparseLayout, flat: Float[Array, " size"]) -> SparseCholesky:
+def sparse_cholesky(layout: SparseLayout, flat: Float[Array, " size"],
+                    replaces: Int[Array, "2"] | None = None) -> SparseCholesky:
     """Factorise the symmetric sparse matrix stored in `flat` (numerically: the pattern's
-    symbolic analysis is reused)."""
+    symbolic analysis is reused), reusing the slot of the factor `replaces` if given."""
     key = jnp.asarray(layout.pattern.key, jnp.int64)
+    replaces = layout.no_factor() if replaces is None else jnp.asarray(replaces, jnp.int64)
     handle, ok = _factorise((jax.ShapeDtypeStruct((2,), jnp.int64), jax.ShapeDtypeStruct((), jnp.bool_)),
-                            key, flat.astype(jnp.float64))
+                            key, replaces, flat.astype(jnp.float64))
     return SparseCholesky(layout, handle, ok)

@@ -111,3 +111,23 @@ def test_structured_preconditioner_gives_the_same_drape_and_gradient(cotton):
 def test_scene_rejects_unknown_preconditioner():
     with pytest.raises(ValueError, match="preconditioner"):
         cj.Scene.build(cj.mesh.rectangle(0.1, 0.1, 0.05), preconditioner="jacobi")
+
+
+def test_solves_of_one_mesh_on_two_threads_keep_their_own_factors(cotton):
+    """Settles and implicit gradients of one sparse mesh running at once (a fit's drapes on
+    several threads) each hold their own factor: the same drapes and gradients as one by one."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cloth, _ = lab.cantilever_scene(0.05, 0.025, "warp", None, "delaunay", 0)
+    scene = cj.Scene.build(cloth, held=cloth.uv[:, 0] <= 1e-9, solver="sparse")
+    fabrics = [cotton.replace(bend=b) for b in (1e-5, 2e-5, 4e-5, 8e-5)]
+    x0 = lab.cantilever_start(cloth, fabrics[0], 0.05, 0.0)
+    tip = jax.jit(jax.value_and_grad(lambda f: cj.settle(scene, f, x0).positions[:, 2].min()))
+    one_by_one = [tip(f) for f in fabrics]
+    with ThreadPoolExecutor(2) as pool:
+        at_once = list(pool.map(tip, fabrics * 3))
+    for (value, grad), (value_1, grad_1) in zip(at_once, one_by_one * 3):
+        assert float(value) == float(value_1)
+        np.testing.assert_allclose(grad.bend, grad_1.bend, rtol=1e-9)
+    # one factor per solve in flight, not one per step: handed back, the pool stays small
+    assert len(scene.layout.pattern.factors) <= 4
