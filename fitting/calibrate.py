@@ -912,8 +912,17 @@ def fit_joint(
         if np.max(np.abs(x - formed_at)) <= FOLD_MOVE:
             break
         fitted_now = params.fabric(jnp.asarray(x))
-        refolded = Problem(params, tuple(refold(t, fitted_now) for t in best[1].terms), scale=best[1].scale,
-                           threads=threads)
+        refolded = Problem(params, tuple(refold(t, fitted_now) for t in best[1].terms), threads=threads)
+        # Scaled afresh where the folds formed: the start's scale can be far off here (the
+        # loss's curvature in B changes with the fold pattern), and then BFGS's gradient
+        # tolerance, which assumes a curvature of about one, stops it short. Seen: a DC-only
+        # fit stopped at once 0.6 σ from its reading, the curvature 0.012, at +23 % in B.
+        # Parameters with a known standard error keep the scale it gave.
+        if np.all(np.isfinite(sd)):
+            refolded = refolded.rescaled(s)
+        else:
+            refolded = refolded.rescaled(np.where(np.isfinite(sd), s, variable_scale(refolded, x)))
+            n_scale += params.size + 1
         best, formed_at = optimise(refolded.around(x, FOLD_RADIUS), x), x
     def at_optimum(best, problem):
         """x, residuals, drapes, whether all settled, and the uncertainty (cov, sd, mesh
