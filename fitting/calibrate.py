@@ -838,9 +838,8 @@ def fit_joint(
         # a mesh the user chose is kept (its discretisation error is still estimated)
         mesh_given.extend([mesh_chosen(kwargs)] * len(made))
     if any(t.scene == "garment" for t in terms):
-        # A sparse factor is taken as done with once solved with (`sparse._Pattern`), so two
-        # solves of one garment's mesh at once would reuse each other's factors; and one
-        # garment's solve keeps both cores busy by itself.
+        # One garment's solve keeps both cores busy by itself: the 2 cm skirt's fit took 106 s
+        # on one thread and 124 s on two (2026-12-21; the same result to every digit).
         threads = 1
     problem = Problem(params, tuple(terms), threads=threads)
     x0 = np.zeros(params.size)
