@@ -838,8 +838,9 @@ def fit_joint(
         # a mesh the user chose is kept (its discretisation error is still estimated)
         mesh_given.extend([mesh_chosen(kwargs)] * len(made))
     if any(t.scene == "garment" for t in terms):
-        # One garment's solve keeps both cores busy by itself: the 2 cm skirt's fit took 106 s
-        # on one thread and 124 s on two (2026-12-21; the same result to every digit).
+        # One garment's solve keeps both cores busy by itself: two at once are no faster (the
+        # 2 cm skirt's fit took 106 s on one thread, 124 s on two, the same result to every
+        # digit; 2026-12-21, run after run on a machine whose speed varies by tens of %).
         threads = 1
     problem = Problem(params, tuple(terms), threads=threads)
     x0 = np.zeros(params.size)
