@@ -132,9 +132,9 @@ class _Pattern:
             entry = self.factors[slot]
             if entry[1] != generation:
                 raise RuntimeError(
-                    f"a sparse Cholesky factor was reused while still needed: more than {POOL_SIZE} "
-                    "factorisations of one mesh were live at once (split the vmapped batch, or hand "
-                    "factors back with SparseLayout.release)")
+                    "a sparse Cholesky factor was solved with after it was replaced, released, or reused "
+                    f"because more than {POOL_SIZE} factorisations of one mesh were live at once (split "
+                    "the vmapped batch, or hand factors back with SparseLayout.release)")
             entry[2] = self.clock
             entry[3] = True
             x = matrix(np.ascontiguousarray(b, dtype=np.float64))

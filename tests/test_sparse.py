@@ -131,3 +131,19 @@ def test_solves_of_one_mesh_on_two_threads_keep_their_own_factors(cotton):
         np.testing.assert_allclose(grad.bend, grad_1.bend, rtol=1e-9)
     # one factor per solve in flight, not one per step: handed back, the pool stays small
     assert len(scene.layout.pattern.factors) <= 4
+
+
+def test_a_replaced_or_released_factor_is_not_solved_with():
+    n = 20
+    a = random_spd(n)
+    layout = SparseLayout.from_pairs(n, np.stack(np.nonzero(a), 1))
+    b = jnp.ones(n)
+    first = layout.factorise(stored(layout, a))
+    second = layout.factorise(stored(layout, 2 * a), replaces=first.token)
+    np.testing.assert_allclose(second.solve(b), np.linalg.solve(2 * a, np.ones(n)), rtol=1e-10)
+    with pytest.raises(Exception, match="solved with after it was replaced"):
+        jax.block_until_ready(first.solve(b))
+    # a released factor's slot is the next factorisation's
+    assert np.all(layout.release(second.token, b) == b)
+    third = layout.factorise(stored(layout, 3 * a))
+    assert int(third.token[0]) == int(second.token[0])
