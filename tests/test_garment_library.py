@@ -13,14 +13,32 @@ from clothjax.cli import main
 from clothjax.garment import library
 
 
+def _same_json(a, b, where="") -> str | None:
+    """Where two JSON trees differ ('' if nowhere), numbers compared to 10⁻¹² relative: the
+    drafts' trigonometry differs in the last bit between NumPy releases (seen: 2.4.6)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            return f"{where}: keys {sorted(set(a) ^ set(b))}"
+        return next((d for k in a if (d := _same_json(a[k], b[k], f"{where}/{k}"))), "")
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return f"{where}: {len(a)} items against {len(b)}"
+        return next((d for i, (u, v) in enumerate(zip(a, b)) if (d := _same_json(u, v, f"{where}[{i}]"))), "")
+    numbers = (int, float)
+    if isinstance(a, numbers) and isinstance(b, numbers) and not isinstance(a, bool) and not isinstance(b, bool):
+        return "" if math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-12) else f"{where}: {a} against {b}"
+    return "" if a == b else f"{where}: {a!r} against {b!r}"
+
+
 def test_shipped_files_are_the_drafts(tmp_path):
     """The package's pattern files are what the drafts write at the default measurements."""
     written = library.write_shipped(tmp_path)
     assert [p.name for p in written] == [f"{n}_specification.json" for n in G.SHIPPED]
     for path in written:
         shipped = library.PATTERNS / path.name
-        assert json.loads(path.read_text()) == json.loads(shipped.read_text()), (
-            f"{shipped} is stale: regenerate it with clothjax.garment.library.write_shipped()")
+        where = _same_json(json.loads(path.read_text()), json.loads(shipped.read_text()))
+        assert not where, f"{shipped} is stale ({where}): regenerate it with clothjax.garment.library.write_shipped()"
+    assert _same_json({"a": [1.0, 2.0]}, {"a": [1.0, 2.0 + 1e-9]}) == "/a[1]: 2.0 against 2.000000001"
 
 
 @pytest.mark.parametrize("name,panels,darts", [("skirt", 2, 4), ("shirt", 6, 0), ("dress", 4, 10)])
