@@ -20,11 +20,11 @@ factors kept per pattern. A factor stays its caller's until the caller hands it 
 `release`, or a factorisation that `replaces` it (the next Newton step's), so solves
 running at once on one mesh (fits on several threads) each keep their own. Solves check
 that the handle's factor has not been reused since (more live factors than the pool
-raise instead of solving with the wrong matrix). Like the banded solver, it is never differentiated, works under
-`jit` and `vmap` (one call per batch member), and is called as an XLA FFI target
-(`clothjax.hostcall`), so the programs that call it can be cached across processes: the
-program names its pattern by a digest of the pattern's structure, which every process
-that builds the scene registers again.
+raise instead of solving with the wrong matrix). Like the banded solver, it is never
+differentiated, works under `jit` and `vmap` (one call per batch member), and is called
+as an XLA FFI target (`clothjax.hostcall`), so the programs that call it can be cached
+across processes: the program names its pattern by a digest of the pattern's structure,
+which every process that builds the scene registers again.
 """
 
 from __future__ import annotations

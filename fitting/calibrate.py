@@ -916,7 +916,8 @@ def fit_joint(
         # Scaled afresh where the folds formed: the start's scale can be far off here (the
         # loss's curvature in B changes with the fold pattern), and then BFGS's gradient
         # tolerance, which assumes a curvature of about one, stops it short. Seen: a DC-only
-        # fit stopped at once 0.6 σ from its reading, the curvature 0.012, at +23 % in B.
+        # fit stopped at once 0.6 σ from its reading, at +23 % in B (the curvature there
+        # about 0.012, from its gradient 0.07 and residual 0.63).
         # Parameters with a known standard error keep the scale it gave.
         if np.all(np.isfinite(sd)):
             refolded = refolded.rescaled(s)
