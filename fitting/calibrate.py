@@ -851,10 +851,16 @@ def fit_joint(
         if name not in free:
             raise ValueError(f"scale names {name!r}, which is not a free parameter")
     sd = np.array([float(np.max(np.atleast_1d(known[n]))) if n in known else np.nan for n in free])
-    s, n_scale = variable_scale(problem, x0, stderr=sd), 0
-    if not np.all(np.isfinite(sd)):
-        s, n_scale = np.where(np.isfinite(sd), s, variable_scale(problem, x0)), params.size + 1
-    problem = problem.rescaled(s)
+
+    def scaled_at(problem: Problem, x) -> tuple[Problem, int]:
+        """The problem with its variables scaled for x: by the known standard errors, the
+        rest by finite differences at x (`variable_scale`); and the evaluations that took."""
+        s = variable_scale(problem, x, stderr=sd)
+        if np.all(np.isfinite(sd)):
+            return problem.rescaled(s), 0
+        return problem.rescaled(np.where(np.isfinite(sd), s, variable_scale(problem, x))), params.size + 1
+
+    problem, n_scale = scaled_at(problem, x0)
 
     # a loss change below 0.005 / (number of residuals) moves χ² = 2 M L by less than 0.01
     negligible = 0.005 / problem.n_residuals
@@ -919,11 +925,8 @@ def fit_joint(
         # fit stopped at once 0.6 σ from its reading, at +23 % in B (the curvature there
         # about 0.012, from its gradient 0.07 and residual 0.63).
         # Parameters with a known standard error keep the scale it gave.
-        if np.all(np.isfinite(sd)):
-            refolded = refolded.rescaled(s)
-        else:
-            refolded = refolded.rescaled(np.where(np.isfinite(sd), s, variable_scale(refolded, x)))
-            n_scale += params.size + 1
+        refolded, n = scaled_at(refolded, x)
+        n_scale += n
         best, formed_at = optimise(refolded.around(x, FOLD_RADIUS), x), x
     def at_optimum(best, problem):
         """x, residuals, drapes, whether all settled, and the uncertainty (cov, sd, mesh
