@@ -128,6 +128,7 @@ class _Neighbourhood:
 
     def __init__(self, faces: np.ndarray, n_particles: int, joined: np.ndarray, rings: int, key: int):
         self.faces, self.key = faces, key
+        self.built_from = (faces, n_particles, joined, rings)
         n, f = n_particles, len(faces)
         incidence = sp.csr_matrix((np.ones(3 * f), (faces.reshape(-1), np.repeat(np.arange(f), 3))), shape=(n, f))
         one = lambda e: sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
@@ -146,6 +147,9 @@ class _Neighbourhood:
         near = near + same @ step @ same
         near = (near @ incidence).tocoo()
         self.excluded = np.unique(near.row.astype(np.int64) * f + near.col)
+
+    def __reduce__(self):  # pickled as what it is built from (a saved program's key names it so)
+        return _neighbourhood, self.built_from
 
 
 # a neighbourhood lives as long as a scene holds it

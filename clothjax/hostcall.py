@@ -133,6 +133,7 @@ class HostFunction:
         self.name, self.function = name, function
         self._handler = _HANDLER(self._handle)  # kept alive: XLA holds only the C pointer
         jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(self._handler), platform="cpu")
+        TARGETS.add(name)
 
     def _handle(self, frame_pointer) -> int | None:
         frame = frame_pointer.contents
@@ -172,6 +173,10 @@ def digest(*parts) -> int:
         h.update(np.asarray(part, np.int64).tobytes())
     return int.from_bytes(h.digest(), "little") >> 1
 
+
+TARGETS: set[str] = set()
+"""Names of the FFI targets registered here (programs calling them may be saved and loaded:
+`clothjax.compiled`)."""
 
 T = TypeVar("T")
 

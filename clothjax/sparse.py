@@ -63,6 +63,9 @@ class _Pattern:
         self.factors: list = []
         self.clock = 0
 
+    def __reduce__(self):  # pickled as its structure (a saved program's key names it so), never its factors
+        return _intern, (self.n, self.indptr, self.indices)
+
     def _cholmod_matrix(self):
         from cvxopt import matrix, spmatrix
 

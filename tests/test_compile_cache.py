@@ -69,7 +69,7 @@ def test_cache_directory_follows_the_environment(monkeypatch, tmp_path):
 
 
 SOLVES = textwrap.dedent("""
-    import logging, sys
+    import functools, logging, sys
     import numpy as np
     hits = []
     class Hits(logging.Handler):
@@ -81,15 +81,22 @@ SOLVES = textwrap.dedent("""
     log.addHandler(Hits())
     import jax
     import clothjax as cj
-    from clothjax import lab
+    from clothjax import lab, solve
+    from clothjax.compiled import SAVED
+    traces = []
+    solver = solve._settle.fn
+    @functools.wraps(solver)
+    def counted(*args, **kwargs):  # runs only when the solver is traced
+        traces.append(1)
+        return solver(*args, **kwargs)
+    solve._settle.fn = counted
     fabric = cj.named_fabrics()["cotton"].replace(bend=2e-5)
     banded = lab.cantilever(fabric, length=0.05, elements=(8, 3))
     cloth, _ = lab.cantilever_scene(0.05, 0.025, "warp", None, "delaunay", 0)
     scene = cj.Scene.build(cloth, held=cloth.uv[:, 0] <= 1e-9, solver="sparse")
     sparse = cj.settle(scene, fabric, lab.cantilever_start(cloth, fabric, 0.05, 0.0))
     np.save(sys.argv[1], np.concatenate([np.asarray(banded.positions).ravel(), np.asarray(sparse.positions).ravel()]))
-    print(jax.config.jax_compilation_cache_dir)
-    print(hits.count("jit_run"))
+    print(jax.config.jax_compilation_cache_dir, len(hits), len(traces), SAVED.saved, SAVED.loaded)
 """)
 
 
@@ -102,17 +109,64 @@ def _run(code, env, *args):
 def test_a_second_process_loads_the_solvers_programs_from_the_cache(tmp_path):
     env = {**os.environ, "CLOTHJAX_CACHE": str(tmp_path / "cache")}
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    first = _run(SOLVES, env, str(tmp_path / "first.npy"))
-    assert first == [str(tmp_path / "cache"), "0"]
-    programs = [p.name for p in (tmp_path / "cache").iterdir() if p.name.startswith("jit_run-")]
-    assert len(programs) >= 2  # the banded and the sparse settle, whose solves are host functions
-    second = _run(SOLVES, env, str(tmp_path / "second.npy"))
-    assert int(second[1]) >= 2  # both loaded, not compiled again
+    directory, hits, traces, saved, loaded = _run(SOLVES, env, str(tmp_path / "first.npy"))
+    assert directory == str(tmp_path / "cache") and hits == "0" and loaded == "0"
+    assert traces == "2" and int(saved) >= 2  # the banded and the sparse settle, whose solves are host functions
+    assert len(list((tmp_path / "cache" / "exported").glob("*.bin"))) == int(saved)
+    _, hits, traces, saved, loaded = _run(SOLVES, env, str(tmp_path / "second.npy"))
+    # both solvers loaded: neither traced nor compiled again
+    assert traces == "0" and saved == "0" and int(loaded) >= 2 and int(hits) >= 2
     np.testing.assert_array_equal(np.load(tmp_path / "second.npy"), np.load(tmp_path / "first.npy"))
     # and the cache can be turned off
     off = _run("import jax, clothjax; print(jax.config.jax_compilation_cache_dir)",
                {**env, "CLOTHJAX_CACHE": "off"})
     assert off == ["None"]
+
+
+def test_saved_programs_are_named_by_everything_their_trace_depends_on(tmp_path, monkeypatch):
+    from clothjax import compiled
+    from clothjax.compiled import LRUJit, SavedPrograms
+
+    saved = SavedPrograms(tmp_path)
+    x = {"x": np.arange(3.0)}
+    key = saved.key(jnp.cumsum, (("axis", 0),), x)
+    assert key is not None and key == saved.key(jnp.cumsum, (("axis", 0),), {"x": np.ones(3)})
+    assert key != saved.key(jnp.cumsum, (("axis", 1),), x)  # a static value
+    assert key != saved.key(jnp.cumsum, (("axis", 0),), {"x": np.arange(4.0)})  # a shape
+    assert key != saved.key(jnp.cumsum, (("axis", 0),), {"x": np.arange(3)})  # a dtype
+    assert key != saved.key(jnp.cumprod, (("axis", 0),), x)  # the function
+    monkeypatch.setattr(compiled, "MAX_PROGRAMS", 5)
+    assert key != saved.key(jnp.cumsum, (("axis", 0),), x)  # a setting of the package
+    monkeypatch.undo()
+    # a function or class whose code is not in the key is never a reason to reuse a program
+    assert saved.key(jnp.cumsum, (lambda: 0,), x) is None
+    assert saved.key(jnp.cumsum, (_fail,), x) is None  # this test module's
+    assert saved.key(_fail, (), x) is None
+
+    calls = []
+
+    def triple(x):
+        calls.append(1)
+        return 3 * x
+
+    f = LRUJit(jnp.cumsum, saved=saved)
+    np.testing.assert_array_equal(f(np.arange(4.0)), [0, 1, 3, 6])
+    assert saved.saved == 1 and len(list(tmp_path.glob("*.bin"))) == 1
+    np.testing.assert_array_equal(LRUJit(jnp.cumsum, saved=saved)(np.arange(4.0)), [0, 1, 3, 6])
+    assert saved.loaded == 1
+    # under grad and vmap the program is traced as with jax.jit
+    np.testing.assert_allclose(jax.grad(lambda x: f(x)[-1])(jnp.ones(4)), np.ones(4))
+    np.testing.assert_allclose(jax.vmap(f)(jnp.ones((2, 4)))[:, -1], [4.0, 4.0])
+    # a file cut short is traced and written again; a local function is traced every time
+    next(tmp_path.glob("*.bin")).write_bytes(b"cut short")
+    np.testing.assert_array_equal(LRUJit(jnp.cumsum, saved=saved)(np.arange(4.0)), [0, 1, 3, 6])
+    assert saved.saved == 2 and saved.loaded == 1
+    LRUJit(triple, saved=saved)(np.ones(2))
+    LRUJit(triple, saved=saved)(np.ones(2))
+    assert len(calls) == 2 and saved.refused == 2
+    none = SavedPrograms(tmp_path / "none", keep=False)
+    LRUJit(jnp.cumsum, saved=none)(np.ones(2))
+    assert not (tmp_path / "none").exists() and none.refused == 1
 
 
 def test_progress_reports_come_from_one_program_for_every_callback(cotton):
