@@ -143,28 +143,8 @@ def _parser() -> argparse.ArgumentParser:
     garment.add_argument("pattern", help="a shipped garment (skirt, shirt, dress) or a GarmentCode "
                                          "specification (.json)")
     garment.add_argument("--out", required=True, help="output folder: <name>.h5, <name>.obj and <name>.png are written there")
-    garment.add_argument("--body", help="body mesh (any format trimesh reads; default: the built-in mannequin)")
-    garment.add_argument("--body-units", choices=["m", "cm", "mm"], default="m", help="the body file's length unit")
-    garment.add_argument("--body-up", choices=["y", "z"], default="y",
-                         help="the body file's up axis (default y, as GarmentCode's bodies)")
-    garment.add_argument("--mannequin", type=measurements, default={}, metavar="NAME=VALUE,...",
-                         help="the built-in mannequin's measurements: height, bust, waist, hips, thigh (m) "
-                              "and arm_pose_angle (degrees below the horizontal), e.g. "
-                              "height=1.65,hips=1.02,arm_pose_angle=50")
+    add_sewing_arguments(garment)
     add_fabric_arguments(garment)
-    garment.add_argument("--resolution", type=number, default=0.01, help="particle spacing, m (default 0.01)")
-    garment.add_argument("--max-steps", type=int, default=3000,
-                         help="Newton steps at most in each settle (default 3000)")
-    garment.add_argument("--seam-tolerance", type=float, default=None,
-                         help="widest seam gap to leave, m: wider ones are tightened (default 0.001)")
-    garment.add_argument("--coarse", type=number, default=None, metavar="SPACING",
-                         help="sew on a mesh this coarse first, m (default 0.02, used at --resolution 0.01 "
-                              "or finer); 0 sews the fine mesh from flat")
-    garment.add_argument("--wrap", action="store_true",
-                         help="roll every placed panel onto a cylinder around its body part before sewing "
-                              "(panels without a placement always are)")
-    garment.add_argument("--self-collision", type=number, default=None, metavar="THICKNESS",
-                         help="keep the garment's layers this far apart, m (e.g. 0.002); default: no self-collision")
     garment.set_defaults(handler=_cmd_garment)
 
     sweep = sub.add_parser("sweep", help="drape a grid of fabrics or specimens on all cores into one resumable file")
@@ -178,6 +158,81 @@ def _parser() -> argparse.ArgumentParser:
     for entry in sorted(entry_points(group=COMMANDS), key=lambda e: e.name):
         entry.load()(sub)
     return p
+
+
+def add_sewing_arguments(p: argparse.ArgumentParser) -> None:
+    """The body and sewing options of `clothjax garment` (and of `clothjax fit garment`)."""
+    p.add_argument("--body", help="body mesh (any format trimesh reads; default: the built-in mannequin)")
+    p.add_argument("--body-units", choices=["m", "cm", "mm"], default="m", help="the body file's length unit")
+    p.add_argument("--body-up", choices=["y", "z"], default="y",
+                   help="the body file's up axis (default y, as GarmentCode's bodies)")
+    p.add_argument("--mannequin", type=measurements, default={}, metavar="NAME=VALUE,...",
+                   help="the built-in mannequin's measurements: height, bust, waist, hips, thigh (m) "
+                        "and arm_pose_angle (degrees below the horizontal), e.g. "
+                        "height=1.65,hips=1.02,arm_pose_angle=50")
+    p.add_argument("--resolution", type=number, default=None, help="particle spacing, m (default 0.01)")
+    p.add_argument("--max-steps", type=int, default=3000, help="Newton steps at most in each settle (default 3000)")
+    p.add_argument("--seam-tolerance", type=float, default=None,
+                   help="widest seam gap to leave, m: wider ones are tightened (default 0.001)")
+    p.add_argument("--coarse", type=number, default=None, metavar="SPACING",
+                   help="sew on a mesh this coarse first, m (default 0.02, used at --resolution 0.01 "
+                        "or finer); 0 sews the fine mesh from flat")
+    p.add_argument("--wrap", action="store_true",
+                   help="roll every placed panel onto a cylinder around its body part before sewing "
+                        "(panels without a placement always are)")
+    p.add_argument("--self-collision", type=number, default=None, metavar="THICKNESS",
+                   help="keep the garment's layers this far apart, m (e.g. 0.002); default: no self-collision")
+
+
+def sewing_request(args, pattern_name: str):
+    """The (arranged pattern, body, sew keyword arguments) that parsed sewing options ask
+    for (`add_sewing_arguments`), checked (`UsageError`) before any work."""
+    from . import garment
+
+    resolution = 0.01 if args.resolution is None else args.resolution
+    lo, hi = GARMENT_RESOLUTION
+    if not lo <= resolution <= hi:
+        raise UsageError(f"--resolution must be {lo}–{hi} m, got {resolution}")
+    if args.max_steps < 1:
+        raise UsageError(f"--max-steps must be at least 1, got {args.max_steps}")
+    tolerance = garment.SEAM_TOLERANCE if args.seam_tolerance is None else args.seam_tolerance
+    if not 0 < tolerance < resolution:
+        raise UsageError(f"--seam-tolerance must be a positive length below the resolution, m, got {tolerance}")
+    if args.self_collision is not None and not 0 < args.self_collision < resolution:
+        raise UsageError(f"--self-collision must be a positive thickness below the resolution, m, got "
+                         f"{args.self_collision}")
+    coarse = garment.COARSE_SPACING if args.coarse is None else args.coarse
+    if not (coarse == 0 or lo <= coarse <= hi):
+        raise UsageError(f"--coarse must be 0 (none) or {lo}–{hi} m, got {args.coarse}")
+    if pattern_name in garment.SHIPPED:
+        pattern = garment.shipped(pattern_name)
+    elif Path(pattern_name).suffix.lower() == ".json":
+        pattern = garment.read_garmentcode(pattern_name)
+    else:
+        raise UsageError(f"pattern must be one of {', '.join(garment.SHIPPED)} or a GarmentCode .json file, "
+                         f"got {pattern_name!r}")
+    if args.body is not None and args.mannequin:
+        raise UsageError("--mannequin sets the built-in body's measurements; it cannot go with --body")
+    body = (garment.Mannequin.make(**args.mannequin) if args.body is None
+            else garment.load_body(args.body, units=args.body_units, up=args.body_up))
+    # before the first progress line: a panel that cannot be arranged is one line of error
+    pattern = garment.arrange(pattern, body, wrap=args.wrap)
+    options = dict(body=body, resolution=resolution, max_steps=args.max_steps, seam_tolerance=tolerance,
+                   self_collision=args.self_collision, coarse=coarse or None, wrap=args.wrap)
+    return pattern, body, options
+
+
+def sew_from_args(args, pattern, fabric, options: dict):
+    """Sew `pattern` in `fabric` with `sewing_request`'s options, progress on stderr."""
+    from . import garment
+
+    print(f"clothjax: sewing {pattern.name} ({len(pattern.panels)} panels, {len(pattern.stitches)} stitches) "
+          f"at {100 * options['resolution']:g} cm onto {'the mannequin' if args.body is None else args.body} in "
+          f"{describe(fabric)}", file=sys.stderr)
+    progress = Progress(pattern.name)
+    sewn = garment.sew(pattern, fabric, progress=progress, **options)
+    progress.done(sewn)
+    return sewn
 
 
 def add_engine_arguments(p: argparse.ArgumentParser) -> None:
@@ -350,47 +405,11 @@ follow a dart or a neckline)."""
 
 
 def _cmd_garment(args):
-    from . import garment
-
     out = Path(args.out)
     if not out.is_dir():
         raise UsageError(f"output folder {out} does not exist")
-    lo, hi = GARMENT_RESOLUTION
-    if not lo <= args.resolution <= hi:
-        raise UsageError(f"--resolution must be {lo}–{hi} m, got {args.resolution}")
-    if args.max_steps < 1:
-        raise UsageError(f"--max-steps must be at least 1, got {args.max_steps}")
-    tolerance = garment.SEAM_TOLERANCE if args.seam_tolerance is None else args.seam_tolerance
-    if not 0 < tolerance < args.resolution:
-        raise UsageError(f"--seam-tolerance must be a positive length below the resolution, m, got {tolerance}")
-    if args.self_collision is not None and not 0 < args.self_collision < args.resolution:
-        raise UsageError(f"--self-collision must be a positive thickness below the resolution, m, got "
-                         f"{args.self_collision}")
-    coarse = garment.COARSE_SPACING if args.coarse is None else args.coarse
-    if not (coarse == 0 or lo <= coarse <= hi):
-        raise UsageError(f"--coarse must be 0 (none) or {lo}–{hi} m, got {args.coarse}")
-    if args.pattern in garment.SHIPPED:
-        pattern = garment.shipped(args.pattern)
-    elif Path(args.pattern).suffix.lower() == ".json":
-        pattern = garment.read_garmentcode(args.pattern)
-    else:
-        raise UsageError(f"pattern must be one of {', '.join(garment.SHIPPED)} or a GarmentCode .json file, "
-                         f"got {args.pattern!r}")
-    if args.body is not None and args.mannequin:
-        raise UsageError("--mannequin sets the built-in body's measurements; it cannot go with --body")
-    body = (garment.Mannequin.make(**args.mannequin) if args.body is None
-            else garment.load_body(args.body, units=args.body_units, up=args.body_up))
-    fabric = fabric_from_args(args)
-    # before the first progress line: a panel that cannot be arranged is one line of error
-    pattern = garment.arrange(pattern, body, wrap=args.wrap)
-    print(f"clothjax: sewing {pattern.name} ({len(pattern.panels)} panels, {len(pattern.stitches)} stitches) "
-          f"at {100 * args.resolution:g} cm onto {'the mannequin' if args.body is None else args.body} in "
-          f"{describe(fabric)}", file=sys.stderr)
-    progress = Progress(pattern.name)
-    sewn = garment.sew(pattern, fabric, body=body, resolution=args.resolution, max_steps=args.max_steps,
-                       seam_tolerance=tolerance, self_collision=args.self_collision, coarse=coarse or None,
-                       wrap=args.wrap, progress=progress)
-    progress.done(sewn)
+    pattern, _, options = sewing_request(args, args.pattern)
+    sewn = sew_from_args(args, pattern, fabric_from_args(args), options)
     paths = sewn.save(out)
     r = sewn.report()
     coarse_steps = f" (and {r['coarse_newton_steps']} on the coarse mesh)" if r["coarse_newton_steps"] else ""

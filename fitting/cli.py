@@ -13,15 +13,17 @@ import time
 from pathlib import Path
 
 from clothjax.cli import (SCENES, UsageError, add_engine_arguments, add_fabric_arguments, add_geometry_arguments,
-                          describe, engine_from_args, fabric_from_args, floats, number, results_path,
-                          scene_arguments)
+                          add_sewing_arguments, describe, engine_from_args, fabric_from_args, floats, number,
+                          results_path, scene_arguments, sew_from_args, sewing_request)
 
 
 def register(sub) -> None:
     """Add `fit` and `demo` to the `clothjax` command's subparsers."""
     fit = sub.add_parser("fit", help="calibrate a fabric to a measured drape (writes .h5 + .png report)")
-    fit.add_argument("scene", choices=SCENES + ("kes",), nargs="?",
-                     help="the test; kes: Kawabata readings compared with the fabric itself (--kes-b, --kes-g)")
+    fit.add_argument("scene", choices=SCENES + ("kes", "garment"), nargs="?",
+                     help="the test; kes: Kawabata readings compared with the fabric itself (--kes-b, --kes-g); "
+                          "garment: a garment sewn from --pattern in the start fabric, against its registered "
+                          "scan (--target)")
     fit.add_argument("--batch", metavar="MEASUREMENTS.csv",
                      help="fit many fabrics: one row per fabric, columns scene and this command's options "
                           "(target, free, bending_length, dc, density, ...); in parallel (--engine, --workers), "
@@ -59,6 +61,12 @@ def register(sub) -> None:
     fit.add_argument("--starts", type=int, default=1, help="multi-start: number of start points")
     fit.add_argument("--maxiter", type=int, default=40, help="BFGS iterations at most")
     fit.add_argument("--resume", action="store_true", help="continue an interrupted fit from its checkpoint")
+    fit.add_argument("--pattern", help="garment: a shipped garment (skirt, shirt, dress) or a GarmentCode "
+                                       "specification (.json); --target is its scan registered to the mesh "
+                                       "that `clothjax garment` writes for the same pattern and options "
+                                       "(one point per particle, in its order: .h5 'points' or 'positions', "
+                                       ".csv, .xyz)")
+    add_sewing_arguments(fit)
     fit.set_defaults(handler=_cmd_fit)
 
     add_engine_arguments(fit)
@@ -187,6 +195,9 @@ def fit_request(args) -> tuple[list, object]:
                         ("--noise", args.noise)):
         if not (value > 0 and value < float("inf")):
             raise UsageError(f"{name} must be a positive number, got {value}")
+    _check_sewing_options(args)
+    if args.scene == "garment":
+        return _garment_request(args)
     geometry = {} if args.scene == "kes" else scene_arguments(args, args.scene)
     measurements = []
     if numbers is not None:
@@ -210,6 +221,55 @@ def fit_request(args) -> tuple[list, object]:
         measurements.append((args.scene, read_readings(args.shear_angles, "angle"),
                              {**geometry, "noise": args.angle_noise}))
     return measurements, fabric_from_args(args)
+
+
+SEWING_DEFAULTS = {"pattern": None, "body": None, "mannequin": {}, "resolution": None, "max_steps": 3000,
+                   "seam_tolerance": None, "coarse": None, "wrap": False, "self_collision": None}
+"""The garment scene's options, unset: given with another scene they are refused."""
+
+
+def _check_sewing_options(args) -> None:
+    """Refuse the garment scene's options with another scene, and lab geometry with it."""
+    if args.scene == "garment":
+        for name in ("length", "width"):
+            if getattr(args, name) is not None:
+                raise UsageError(f"--{name} is a lab specimen's; the garment's size comes from its --pattern")
+        return
+    for name, unset in SEWING_DEFAULTS.items():
+        if getattr(args, name, unset) != unset:
+            raise UsageError(f"--{name.replace('_', '-')} is for the garment scene, not {args.scene}")
+
+
+def _garment_request(args) -> tuple[list, object]:
+    """`fit_request` for the garment scene: the scan is read first, then the garment is sewn
+    in the start fabric (minutes) and the scan checked against its mesh."""
+    from . import load_target
+    from .targets import PointCloud
+
+    if args.pattern is None:
+        raise UsageError("fit garment needs --pattern: a shipped garment (skirt, shirt, dress) or a GarmentCode .json")
+    if not args.target:
+        raise UsageError("fit garment needs --target: the garment's scan registered to its mesh, one point per "
+                         "particle")
+    target = load_target(args.target)
+    if not isinstance(target, PointCloud):
+        raise UsageError(f"a garment is fitted to a 3D scan (points), not to a shadow contour: {args.target}")
+    from clothjax import garment
+
+    pattern, _, options = sewing_request(args, args.pattern)
+    fabric = fabric_from_args(args)
+
+    def check(n: int) -> None:
+        if target.points.shape != (n, 3):
+            raise UsageError(f"the scan {args.target} has {len(target.points)} points; the {pattern.name} at "
+                             f"{100 * options['resolution']:g} cm has {n} particles: a garment scan must be "
+                             "registered to that mesh (`clothjax garment` with the same pattern and options "
+                             "writes it)")
+
+    check(garment.mesh_pattern(pattern, options["resolution"]).n_particles)  # in a second, before sewing
+    sewn = sew_from_args(args, pattern, fabric, options)
+    check(int(sewn.mesh.n_particles))
+    return [("garment", target, {"garment": sewn, "noise": args.noise})], fabric
 
 
 def _lab_numbers(args):

@@ -144,6 +144,61 @@ def test_garment_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match
     assert set(tmp_path.iterdir()) == before
 
 
+@pytest.mark.parametrize("args,match", [
+    (["fit", "garment", "--target", "{d}/scan.csv", "--out", "{d}/f.h5"], "fit garment needs --pattern"),
+    (["fit", "garment", "--pattern", "skirt", "--out", "{d}/f.h5"], "nothing to fit: give --target"),
+    (["fit", "garment", "--pattern", "kilt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5"],
+     "pattern must be one of skirt, shirt, dress"),
+    (["fit", "garment", "--pattern", "skirt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5", "--resolution", "0.03"],
+     "the scan {d}/scan.csv has 40 points; the skirt at 3 cm has 870 particles"),
+    (["fit", "garment", "--pattern", "skirt", "--target", "{d}/radii.csv", "--out", "{d}/f.h5"],
+     "not to a shadow contour"),
+    (["fit", "garment", "--pattern", "skirt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5", "--length", "0.1"],
+     "--length is a lab specimen's"),
+    (["fit", "garment", "--pattern", "skirt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5", "--resolution", "0.5"],
+     "--resolution must be"),
+    (["fit", "cantilever", "--target", "{d}/scan.csv", "--out", "{d}/f.h5", "--pattern", "skirt"],
+     "--pattern is for the garment scene, not cantilever"),
+    (["fit", "cusick", "--dc", "0.6", "--out", "{d}/f.h5", "--resolution", "0.02"],
+     "--resolution is for the garment scene, not cusick"),
+])
+def test_garment_fit_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match):
+    """`clothjax fit garment` refuses bad input in a second, before sewing anything."""
+    np.savetxt(tmp_path / "scan.csv", np.random.default_rng(0).uniform(0.2, 1.0, (40, 3)), delimiter=",")
+    np.savetxt(tmp_path / "radii.csv", np.full(90, 0.12))
+    before = set(tmp_path.iterdir())
+    code = main([a.format(d=tmp_path) for a in args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert match.format(d=tmp_path) in err and "\n" not in err and "Traceback" not in err
+    assert set(tmp_path.iterdir()) == before
+
+
+@pytest.mark.slow
+def test_garment_fit_command_recovers_the_bend_of_a_sewn_skirt(tmp_path):
+    """From the shell: the skirt sewn in cotton at 3 cm by `clothjax garment` is the scan
+    (its positions, registered by construction); `clothjax fit garment` sews it again 3×
+    too stiff and fits bend back within its standard error and 5 %."""
+    import subprocess
+    import sys
+
+    truth = cj.named_fabrics()["cotton"]
+    cli = [sys.executable, "-m", "clothjax.cli"]
+    sewn = subprocess.run(cli + ["garment", "skirt", "--resolution", "0.03", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=900)
+    assert sewn.returncode == 0, sewn.stderr[-2000:]
+    start = ",".join(f"{3 * b:g}" for b in np.asarray(truth.bend))
+    fit = subprocess.run(cli + ["fit", "garment", "--pattern", "skirt", "--resolution", "0.03", "--target",
+                                str(tmp_path / "skirt.h5"), "--bend", start, "--out", str(tmp_path / "fit.h5")],
+                         capture_output=True, text=True, timeout=1800)
+    assert fit.returncode == 0, fit.stderr[-2000:]
+    assert "sewing skirt" in fit.stderr and "bend" in fit.stdout and (tmp_path / "fit.png").exists()
+    with h5py.File(tmp_path / "fit.h5") as f:
+        fitted = float(f["values/bend"][0]) / float(truth.bend[0])
+        sd = float(f["stderr/bend"][0]) / float(f["values/bend"][0])
+    assert abs(fitted - 1) < 0.05 and abs(fitted - 1) < 3 * sd + 0.01
+
+
 def test_garment_command_sews_the_skirt(tmp_path, capsys):
     """The shipped skirt, sewn onto the mannequin at 5 cm from the command line: the files
     hold what the README says, the seams are closed and nothing is inside the body."""
