@@ -30,6 +30,7 @@ dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentia
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import equinox as eqx
@@ -342,13 +343,45 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     )
     lam0 = preconditioner.mv(q_bar)
     solution = lx.linear_solve(
-        hessian, q_bar, lx.CG(rtol=1e-10, atol=0.0, max_steps=100),
+        hessian, q_bar, lx.CG(rtol=1e-10, atol=0.0, max_steps=IMPLICIT_CG_STEPS),
         options={"preconditioner": preconditioner, "y0": lam0}, throw=False,
     )
     lam = scene.layout.release(factor.token, solution.value)
+    # how far λ is from solving H λ = ∂L/∂q, said on the host (a check inside the program
+    # would be a Python callback, which keeps jax from caching it)
+    scale = jnp.maximum(jnp.linalg.norm(q_bar), jnp.finfo(q_bar.dtype).tiny)
+    relative = jnp.linalg.norm(hessian.mv(lam) - q_bar) / scale
+    lam = _gradient_check(jax.ShapeDtypeStruct(lam.shape, lam.dtype), lam, relative,
+                          jnp.asarray(solution.stats["num_steps"], jnp.int64))
     _, vjp = eqx.filter_vjp(lambda p: grad_q(q_star, p), params)
     (cotangent,) = vjp(lam)
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
+
+
+IMPLICIT_CG_STEPS = 100
+"""CG iterations at most in the implicit gradient's solve H λ = ∂L/∂x."""
+
+GRADIENT_RTOL = 1e-6
+"""Relative residual |H λ − ∂L/∂x| / |∂L/∂x| above which an implicit gradient is reported as
+approximate (`GradientWarning`): its relative error is about this large or larger."""
+
+
+class GradientWarning(UserWarning):
+    """An implicit gradient whose linear solve did not converge: the gradient is approximate."""
+
+
+def _report_gradient(args, results):
+    lam, relative, steps = args
+    (out,) = results
+    out[...] = lam
+    if not float(relative) <= GRADIENT_RTOL:  # NaN too
+        warnings.warn(f"the implicit gradient's CG solve stopped after {int(steps)} iterations with relative "
+                      f"residual {float(relative):.1e} (> {GRADIENT_RTOL:g}): the gradient is approximate. The "
+                      "equilibrium may be marginally stable (a fold about to snap): settle with a smaller rtol, "
+                      "or check the drape", GradientWarning, stacklevel=2)
+
+
+_gradient_check = HostFunction("clothjax_implicit_gradient_check", _report_gradient)
 
 
 def settle(

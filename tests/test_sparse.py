@@ -108,6 +108,32 @@ def test_structured_preconditioner_gives_the_same_drape_and_gradient(cotton):
     assert 0.99 * exact <= bound <= exact
 
 
+def test_an_implicit_gradient_whose_solve_did_not_converge_is_reported(cotton, monkeypatch):
+    """The implicit gradient's CG is checked on the host after it stops: with the structured
+    stand-in as preconditioner it converges well within its iterations (no warning); allowed
+    a single iteration it cannot, and the gradient comes with a `GradientWarning` naming
+    the residual."""
+    import warnings
+
+    from clothjax import solve
+
+    fabric = cotton.replace(bend=jnp.array([2e-5, 1e-5]))
+
+    def gradient(seed):  # a mesh of its own per case: a new program, traced with the setting of the time
+        cloth, _ = lab.cantilever_scene(0.05, 0.025, "warp", None, "delaunay", seed)
+        scene = cj.Scene.build(cloth, held=cloth.uv[:, 0] <= 1e-9, solver="sparse", preconditioner="structured")
+        x0 = lab.cantilever_start(cloth, fabric, 0.05, 0.0)
+        return jax.grad(lambda f: cj.settle(scene, f, x0).positions[:, 2].min())(fabric).bend
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", cj.GradientWarning)
+        converged = gradient(11)
+    monkeypatch.setattr(solve, "IMPLICIT_CG_STEPS", 1)
+    with pytest.warns(cj.GradientWarning, match=r"stopped after 1 iterations with relative residual"):
+        approximate = jax.block_until_ready(gradient(12))
+    assert np.all(np.isfinite(converged)) and np.all(np.isfinite(approximate))
+
+
 def test_scene_rejects_unknown_preconditioner():
     with pytest.raises(ValueError, match="preconditioner"):
         cj.Scene.build(cj.mesh.rectangle(0.1, 0.1, 0.05), preconditioner="jacobi")
