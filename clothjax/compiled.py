@@ -17,9 +17,9 @@ jax still traces and lowers a program before it can look it up in that cache: in
 demo about 15 s of its 65. So `lru_jit` also saves each program it runs at top level as a
 serialised `jax.export` module (`SavedPrograms`, beside jax's cache), named by a digest of
 everything the program is built from: the function, the static arguments' pickled values,
-the array arguments' shapes and dtypes, the source of clothjax and fitting, the versions of
-jax and its companions, and the jax options that change a trace. A later process loads it
-instead of tracing. Calls under `jax.grad`, `jax.vmap` or another jit, and functions whose
+the array arguments' shapes and dtypes, the source of clothjax and fitting and their
+module-level settings, the versions of Python, jax and its companions, the jax options that
+change a trace, and the backend. A later process loads it instead of tracing. Calls under `jax.grad`, `jax.vmap` or another jit, and functions whose
 static arguments are not plain data of these packages (a user's own function, a lambda),
 are traced as before.
 """
@@ -145,7 +145,8 @@ TRUSTED_PACKAGES = frozenset({"clothjax", "fitting", "jax", "jaxlib", "equinox",
 """Packages whose functions and classes may be named in a saved program's key: their code is
 in the key (clothjax's and fitting's source, the others' versions), a user's is not."""
 
-_COMPANIONS = ("jax", "jaxlib", "equinox", "lineax", "optimistix", "diffrax", "numpy", "scipy", "cvxopt")
+_COMPANIONS = ("jax", "jaxlib", "equinox", "lineax", "optimistix", "diffrax", "jaxtyping", "numpy", "scipy",
+               "cvxopt")
 
 _TRACE_OPTIONS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion",
                   "jax_numpy_rank_promotion", "jax_default_prng_impl", "jax_threefry_partitionable",
@@ -186,8 +187,9 @@ def _settings() -> tuple:
 @functools.cache
 def _code_digest() -> bytes:
     """A digest of what traces depend on besides a program's arguments: the source of clothjax
-    and fitting, and the installed versions of jax and its companions."""
+    and fitting, and the versions of Python, jax and its companions."""
     h = hashlib.blake2b(digest_size=16)
+    h.update(sys.version.encode())
     for package in ("clothjax", "fitting"):
         spec = importlib.util.find_spec(package)
         roots = [] if spec is None or spec.submodule_search_locations is None else spec.submodule_search_locations
@@ -233,13 +235,18 @@ class SavedPrograms:
 
     def key(self, fn: Callable, static, dynamic) -> str | None:
         """The digest naming the program of fn at these arguments, or None if fn or its static
-        arguments cannot be named safely (see `_KeyPickler`): a function of clothjax or fitting
-        is named by its module and name, as their source is in the key."""
-        name = f"{getattr(fn, '__module__', None)}.{getattr(fn, '__qualname__', None)}"
-        if name.split(".")[0] not in TRUSTED_PACKAGES or "<locals>" in name or "<lambda>" in name:
-            return None  # its code is not in the key
+        arguments cannot be named safely (see `_KeyPickler`): fn must be a module-level
+        function of `TRUSTED_PACKAGES`, named by its module and name (clothjax's and
+        fitting's source is in the key); a bound method, a partial, a lambda, a local
+        function or a callable object is refused."""
+        module, qualname = getattr(fn, "__module__", None), getattr(fn, "__qualname__", None)
+        if (not isinstance(module, str) or not isinstance(qualname, str) or "<" in qualname
+                or isinstance(fn, (types.MethodType, functools.partial))
+                or module.split(".")[0] not in TRUSTED_PACKAGES):
+            return None  # its code, or the object it is bound to, is not in the key
+        name = f"{module}.{qualname}"
         buffer = io.BytesIO()
-        options = tuple((name, str(getattr(jax.config, name, None))) for name in _TRACE_OPTIONS)
+        options = tuple((option, str(getattr(jax.config, option, None))) for option in _TRACE_OPTIONS)
         backend = (jax.default_backend(), jax.devices()[0].device_kind)
         try:
             _KeyPickler(buffer, protocol=5).dump((name, options, backend,

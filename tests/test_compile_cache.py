@@ -142,6 +142,11 @@ def test_saved_programs_are_named_by_everything_their_trace_depends_on(tmp_path,
     assert saved.key(jnp.cumsum, (lambda: 0,), x) is None
     assert saved.key(jnp.cumsum, (_fail,), x) is None  # this test module's
     assert saved.key(_fail, (), x) is None
+    import functools
+
+    assert saved.key(functools.partial(_fail), (), x) is None  # what it wraps is not in the key
+    assert saved.key(cj.Scene.build, (), x) is None  # nor what a method is bound to
+    assert saved.key(double, (), x) is None  # a callable object's state is not either
 
     calls = []
 
