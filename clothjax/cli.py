@@ -434,7 +434,21 @@ def _cmd_fabrics(args):
         print(f"{name:8s} {describe(fabric)}; bending length {100 * c[0]:.2f}/{100 * c[1]:.2f} cm")
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings on the command line: one line each, without the source line they came from
+    (a `GradientWarning` is raised inside a host function, whose source says nothing)."""
+    print(f"clothjax: warning: {message}", file=sys.stderr if file is None else file, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
+    import warnings
+
+    with warnings.catch_warnings():  # restores the caller's warning display afterwards
+        warnings.showwarning = _one_line_warning
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         args = _parser().parse_args(argv)
         return args.handler(args) or 0

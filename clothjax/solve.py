@@ -347,12 +347,12 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
         options={"preconditioner": preconditioner, "y0": lam0}, throw=False,
     )
     lam = scene.layout.release(factor.token, solution.value)
-    # how far λ is from solving H λ = ∂L/∂q, said on the host (a check inside the program
-    # would be a Python callback, which keeps jax from caching it)
+    # whether CG converged, and how far λ is from solving H λ = ∂L/∂q, said on the host
+    # (a check inside the program would be a Python callback, which keeps jax from caching it)
     scale = jnp.maximum(jnp.linalg.norm(q_bar), jnp.finfo(q_bar.dtype).tiny)
     relative = jnp.linalg.norm(hessian.mv(lam) - q_bar) / scale
-    lam = _gradient_check(jax.ShapeDtypeStruct(lam.shape, lam.dtype), lam, relative,
-                          jnp.asarray(solution.stats["num_steps"], jnp.int64))
+    lam = _gradient_check(jax.ShapeDtypeStruct(lam.shape, lam.dtype), lam, solution.result == lx.RESULTS.successful,
+                          relative, jnp.asarray(solution.stats["num_steps"], jnp.int64))
     _, vjp = eqx.filter_vjp(lambda p: grad_q(q_star, p), params)
     (cotangent,) = vjp(lam)
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
@@ -362,8 +362,8 @@ IMPLICIT_CG_STEPS = 100
 """CG iterations at most in the implicit gradient's solve H λ = ∂L/∂x."""
 
 GRADIENT_RTOL = 1e-6
-"""Relative residual |H λ − ∂L/∂x| / |∂L/∂x| above which an implicit gradient is reported as
-approximate (`GradientWarning`): its relative error is about this large or larger."""
+"""Relative residual |H λ − ∂L/∂x| / |∂L/∂x| of an implicit gradient's solve that stopped at
+its iteration limit above which the gradient is reported as approximate (`GradientWarning`)."""
 
 
 class GradientWarning(UserWarning):
@@ -371,14 +371,18 @@ class GradientWarning(UserWarning):
 
 
 def _report_gradient(args, results):
-    lam, relative, steps = args
+    lam, converged, relative, steps = args
     (out,) = results
     out[...] = lam
-    if not float(relative) <= GRADIENT_RTOL:  # NaN too
-        warnings.warn(f"the implicit gradient's CG solve stopped after {int(steps)} iterations with relative "
-                      f"residual {float(relative):.1e} (> {GRADIENT_RTOL:g}): the gradient is approximate. The "
-                      "equilibrium may be marginally stable (a fold about to snap): settle with a smaller rtol, "
-                      "or check the drape", GradientWarning, stacklevel=2)
+    # CG stops at a relative 1e-10 in its own recurrence; past its limit, a recomputed
+    # residual of 1e-12–1e-10 still makes an exact gradient (seen in the demo's solves),
+    # and round-off floors it near 1e-5 of |∂L/∂x| even where CG converged (stiff membranes)
+    if not (bool(converged) or float(relative) <= GRADIENT_RTOL) or not np.all(np.isfinite(lam)):
+        warnings.warn(f"the implicit gradient's CG solve for {lam.shape[0]} particles stopped after {int(steps)} "
+                      f"iterations (its limit) with "
+                      f"|H λ - dL/dx| / |dL/dx| = {float(relative):.1e}: the gradient is approximate. The "
+                      "equilibrium may be marginally stable (a fold about to snap): check the drape, or settle "
+                      "it with a smaller rtol", GradientWarning, stacklevel=1)
 
 
 _gradient_check = HostFunction("clothjax_implicit_gradient_check", _report_gradient)

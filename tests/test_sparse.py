@@ -129,7 +129,7 @@ def test_an_implicit_gradient_whose_solve_did_not_converge_is_reported(cotton, m
         warnings.simplefilter("error", cj.GradientWarning)
         converged = gradient(11)
     monkeypatch.setattr(solve, "IMPLICIT_CG_STEPS", 1)
-    with pytest.warns(cj.GradientWarning, match=r"stopped after 1 iterations with relative residual"):
+    with pytest.warns(cj.GradientWarning, match=r"stopped after 1 iterations \(its limit\)"):
         approximate = jax.block_until_ready(gradient(12))
     assert np.all(np.isfinite(converged)) and np.all(np.isfinite(approximate))
 
