@@ -184,6 +184,13 @@ def add_sewing_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep the garment's layers this far apart, m (e.g. 0.002); default: no self-collision")
 
 
+def sewing_defaults() -> dict:
+    """The options `add_sewing_arguments` adds, by destination, with their defaults."""
+    p = argparse.ArgumentParser(add_help=False)
+    add_sewing_arguments(p)
+    return {a.dest: a.default for a in p._actions}
+
+
 def sewing_request(args, pattern_name: str):
     """The (arranged pattern, body, sew keyword arguments) that parsed sewing options ask
     for (`add_sewing_arguments`), checked (`UsageError`) before any work."""

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from clothjax.cli import (SCENES, UsageError, add_engine_arguments, add_fabric_arguments, add_geometry_arguments,
                           add_sewing_arguments, describe, engine_from_args, fabric_from_args, floats, number,
-                          results_path, scene_arguments, sew_from_args, sewing_request)
+                          results_path, scene_arguments, sew_from_args, sewing_defaults, sewing_request)
 
 
 def register(sub) -> None:
@@ -223,19 +223,15 @@ def fit_request(args) -> tuple[list, object]:
     return measurements, fabric_from_args(args)
 
 
-SEWING_DEFAULTS = {"pattern": None, "body": None, "mannequin": {}, "resolution": None, "max_steps": 3000,
-                   "seam_tolerance": None, "coarse": None, "wrap": False, "self_collision": None}
-"""The garment scene's options, unset: given with another scene they are refused."""
-
-
 def _check_sewing_options(args) -> None:
-    """Refuse the garment scene's options with another scene, and lab geometry with it."""
+    """Refuse the garment scene's options (--pattern and the sewing options, given: not at
+    their defaults) with another scene, and lab geometry with it."""
     if args.scene == "garment":
         for name in ("length", "width"):
             if getattr(args, name) is not None:
                 raise UsageError(f"--{name} is a lab specimen's; the garment's size comes from its --pattern")
         return
-    for name, unset in SEWING_DEFAULTS.items():
+    for name, unset in {"pattern": None, **sewing_defaults()}.items():
         if getattr(args, name, unset) != unset:
             raise UsageError(f"--{name.replace('_', '-')} is for the garment scene, not {args.scene}")
 
@@ -243,19 +239,16 @@ def _check_sewing_options(args) -> None:
 def _garment_request(args) -> tuple[list, object]:
     """`fit_request` for the garment scene: the scan is read first, then the garment is sewn
     in the start fabric (minutes) and the scan checked against its mesh."""
+    from clothjax import garment
+
     from . import load_target
     from .targets import PointCloud
 
     if args.pattern is None:
         raise UsageError("fit garment needs --pattern: a shipped garment (skirt, shirt, dress) or a GarmentCode .json")
-    if not args.target:
-        raise UsageError("fit garment needs --target: the garment's scan registered to its mesh, one point per "
-                         "particle")
-    target = load_target(args.target)
+    target = load_target(args.target)  # given: fit_request has checked that there is something to fit
     if not isinstance(target, PointCloud):
         raise UsageError(f"a garment is fitted to a 3D scan (points), not to a shadow contour: {args.target}")
-    from clothjax import garment
-
     pattern, _, options = sewing_request(args, args.pattern)
     fabric = fabric_from_args(args)
 
