@@ -192,8 +192,9 @@ def sewing_defaults() -> dict:
 
 
 def sewing_request(args, pattern_name: str):
-    """The (arranged pattern, body, sew keyword arguments) that parsed sewing options ask
-    for (`add_sewing_arguments`), checked (`UsageError`) before any work."""
+    """The (arranged pattern, `garment.sew` keyword arguments, the body among them) that
+    parsed sewing options ask for (`add_sewing_arguments`), checked (`UsageError`) before
+    any work."""
     from . import garment
 
     resolution = 0.01 if args.resolution is None else args.resolution
@@ -226,7 +227,7 @@ def sewing_request(args, pattern_name: str):
     pattern = garment.arrange(pattern, body, wrap=args.wrap)
     options = dict(body=body, resolution=resolution, max_steps=args.max_steps, seam_tolerance=tolerance,
                    self_collision=args.self_collision, coarse=coarse or None, wrap=args.wrap)
-    return pattern, body, options
+    return pattern, options
 
 
 def sew_from_args(args, pattern, fabric, options: dict):
@@ -415,7 +416,7 @@ def _cmd_garment(args):
     out = Path(args.out)
     if not out.is_dir():
         raise UsageError(f"output folder {out} does not exist")
-    pattern, _, options = sewing_request(args, args.pattern)
+    pattern, options = sewing_request(args, args.pattern)
     sewn = sew_from_args(args, pattern, fabric_from_args(args), options)
     paths = sewn.save(out)
     r = sewn.report()

@@ -249,7 +249,7 @@ def _garment_request(args) -> tuple[list, object]:
     target = load_target(args.target)  # given: fit_request has checked that there is something to fit
     if not isinstance(target, PointCloud):
         raise UsageError(f"a garment is fitted to a 3D scan (points), not to a shadow contour: {args.target}")
-    pattern, _, options = sewing_request(args, args.pattern)
+    pattern, options = sewing_request(args, args.pattern)
     fabric = fabric_from_args(args)
 
     def check(n: int) -> None:
