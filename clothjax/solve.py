@@ -351,8 +351,9 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     # (a check inside the program would be a Python callback, which keeps jax from caching it)
     scale = jnp.maximum(jnp.linalg.norm(q_bar), jnp.finfo(q_bar.dtype).tiny)
     relative = jnp.linalg.norm(hessian.mv(lam) - q_bar) / scale
-    lam = _gradient_check(jax.ShapeDtypeStruct(lam.shape, lam.dtype), lam, solution.result == lx.RESULTS.successful,
-                          relative, jnp.asarray(solution.stats["num_steps"], jnp.int64))
+    _gradient_check((), solution.result == lx.RESULTS.successful, jnp.all(jnp.isfinite(lam)), relative,
+                    jnp.asarray(solution.stats["num_steps"], jnp.int64), jnp.asarray(lam.shape[0], jnp.int64),
+                    has_side_effect=True)
     _, vjp = eqx.filter_vjp(lambda p: grad_q(q_star, p), params)
     (cotangent,) = vjp(lam)
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
@@ -371,14 +372,12 @@ class GradientWarning(UserWarning):
 
 
 def _report_gradient(args, results):
-    lam, converged, relative, steps = args
-    (out,) = results
-    out[...] = lam
+    converged, finite, relative, steps, particles = args
     # CG stops at a relative 1e-10 in its own recurrence; past its limit, a recomputed
     # residual of 1e-12–1e-10 still makes an exact gradient (seen in the demo's solves),
     # and round-off floors it near 1e-5 of |∂L/∂x| even where CG converged (stiff membranes)
-    if not (bool(converged) or float(relative) <= GRADIENT_RTOL) or not np.all(np.isfinite(lam)):
-        warnings.warn(f"the implicit gradient's CG solve for {lam.shape[0]} particles stopped after {int(steps)} "
+    if not (bool(converged) or float(relative) <= GRADIENT_RTOL) or not bool(finite):
+        warnings.warn(f"the implicit gradient's CG solve for {int(particles)} particles stopped after {int(steps)} "
                       f"iterations (its limit) with "
                       f"|H λ - dL/dx| / |dL/dx| = {float(relative):.1e}: the gradient is approximate. The "
                       "equilibrium may be marginally stable (a fold about to snap): check the drape, or settle "
