@@ -324,13 +324,15 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     params = (scene, fabric)  # the same tree, with the candidates of q*
     grad_q = jax.grad(_free_energy)
     stiffness = scene.tangent_stiffness(scene.expand(q_star), fabric)
-    factor = scene.layout.factorise(stiffness)
+    first = scene.layout.factorise(stiffness)
     # A marginally stable equilibrium may fail the factorisation: precondition with a
-    # slightly shifted matrix instead (CG still solves with the exact Hessian).
+    # slightly shifted matrix instead (CG still solves with the exact Hessian). In a slot of
+    # its own, not `first`'s: under vmap the cond runs both branches for every member, and
+    # replacing `first` would take the factor from the members that keep it.
     shift = 1e-8 * jnp.max(jnp.abs(stiffness))
     factor = lax.cond(
-        factor.ok, lambda: factor,
-        lambda: scene.layout.factorise(stiffness.at[scene.diagonal_slots].add(shift), replaces=factor.token),
+        first.ok, lambda: first,
+        lambda: scene.layout.factorise(stiffness.at[scene.diagonal_slots].add(shift)),
     )
     structure = jax.eval_shape(lambda: q_star)
     hessian = lx.JacobianLinearOperator(
@@ -346,7 +348,7 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
         hessian, q_bar, lx.CG(rtol=1e-10, atol=0.0, max_steps=IMPLICIT_CG_STEPS),
         options={"preconditioner": preconditioner, "y0": lam0}, throw=False,
     )
-    lam = scene.layout.release(factor.token, solution.value)
+    lam = scene.layout.release(first.token, scene.layout.release(factor.token, solution.value))
     # whether CG converged, and how far λ is from solving H λ = ∂L/∂q, said on the host
     # (a check inside the program would be a Python callback, which keeps jax from caching it)
     scale = jnp.maximum(jnp.linalg.norm(q_bar), jnp.finfo(q_bar.dtype).tiny)

@@ -159,6 +159,18 @@ def test_solves_of_one_mesh_on_two_threads_keep_their_own_factors(cotton):
     assert len(scene.layout.pattern.factors) <= 4
 
 
+def test_a_vmapped_gradient_through_a_sparse_settle_is_each_drape_s_own(cotton):
+    """Under vmap the implicit gradient's factorisation and its shifted fallback both run for
+    every member (a cond is a select there): the fallback must not take the factor of a
+    member that keeps it (it did, 2026-12-21: a stale-factor error)."""
+    cloth, _ = lab.cantilever_scene(0.05, 0.025, "warp", None, "delaunay", 14)
+    scene = cj.Scene.build(cloth, held=cloth.uv[:, 0] <= 1e-9, solver="sparse", preconditioner="structured")
+    x0 = lab.cantilever_start(cloth, cotton, 0.05, 0.0)
+    gradient = jax.grad(lambda b: cj.settle(scene, cotton.replace(bend=b), x0).positions[:, 2].min())
+    bends = jnp.stack([cotton.bend, 1.1 * cotton.bend])
+    np.testing.assert_allclose(jax.vmap(gradient)(bends), np.stack([gradient(b) for b in bends]), rtol=1e-8)
+
+
 def test_a_replaced_or_released_factor_is_not_solved_with():
     n = 20
     a = random_spd(n)
