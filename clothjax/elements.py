@@ -59,16 +59,21 @@ class AbstractElements(eqx.Module):
         """Total energy of the set, J."""
         return jnp.sum(self.energies(x, fabric))
 
-    def tangent_stiffness(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, "E 3k 3k"]:
-        """Per-element tangent stiffness (E, 3k, 3k), N/m: a positive semi-definite
-        approximation of each element's Hessian (the exact Hessian here; subclasses whose
-        Hessian can be indefinite drop the destabilising terms)."""
+    def hessian(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, "E 3k 3k"]:
+        """Per-element exact Hessian of the energy (E, 3k, 3k), N/m; indefinite where an
+        element is compressed."""
         k = self.index.shape[-1]
 
         def one(element, xe):
             return jax.hessian(lambda y: element.local_energy(y.reshape(k, 3), fabric))(xe.reshape(-1))
 
         return jax.vmap(one)(self, x[self.index])
+
+    def tangent_stiffness(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, "E 3k 3k"]:
+        """Per-element tangent stiffness (E, 3k, 3k), N/m: a positive semi-definite
+        approximation of each element's Hessian (the exact Hessian here; subclasses whose
+        Hessian can be indefinite drop the destabilising terms)."""
+        return self.hessian(x, fabric)
 
 
 def _stretch_hessian(d: Float[Array, "3"], rest: Float[Array, ""]) -> Float[Array, "3 3"]:
@@ -343,6 +348,9 @@ class OffsetSprings(AbstractSprings):
 
     def energies(self, x, fabric=None):
         return self.pairs().energies(x, fabric)
+
+    def hessian(self, x, fabric):
+        return self.pairs().hessian(x, fabric)
 
     def tangent_stiffness(self, x, fabric):
         return self.pairs().tangent_stiffness(x, fabric)

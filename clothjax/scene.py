@@ -375,17 +375,21 @@ class Scene(eqx.Module):
         return flat.at[self.bending_slots].add(bending.hessian_values(fabric)[:, None])
 
     def tangent_stiffness(self, x: Float[Array, "N 3"], fabric: Fabric,
-                          constant: Float[Array, " size"] | None = None) -> Float[Array, " size"]:
+                          constant: Float[Array, " size"] | None = None, exact: bool = False) -> Float[Array, " size"]:
         """Tangent stiffness over the free DOFs (a positive semi-definite approximation of
         the Hessian of the potential energy, see `AbstractElements.tangent_stiffness`),
-        in the layout's storage (banded or sparse), N/m. Pass `constant_stiffness(fabric)` when calling it repeatedly."""
+        in the layout's storage (banded or sparse), N/m. Pass `constant_stiffness(fabric)` when calling it repeatedly.
+
+        exact: the elements' exact Hessians instead (`AbstractElements.hessian`: indefinite
+        where cloth is compressed; the bending and contacts are as in the tangent stiffness)."""
         flat = self.constant_stiffness(fabric) if constant is None else constant
+        elements = (lambda e: e.hessian) if exact else (lambda e: e.tangent_stiffness)
         if self.stretch_shear is not None:
-            flat = flat.at[self.stretch_shear_slots].add(self.stretch_shear.tangent_stiffness(x, fabric))
+            flat = flat.at[self.stretch_shear_slots].add(elements(self.stretch_shear)(x, fabric))
         if self.springs is not None:
-            flat = flat.at[self.springs_slots].add(self.springs.tangent_stiffness(x, fabric))
+            flat = flat.at[self.springs_slots].add(elements(self.springs)(x, fabric))
         if self.creases is not None:
-            flat = flat.at[self.creases_slots].add(self.creases.tangent_stiffness(x, fabric))
+            flat = flat.at[self.creases_slots].add(elements(self.creases)(x, fabric))
         if self.contact is not None:
             flat = flat.at[self.contact_slots].add(self.contact.tangent_stiffness(x[self.free], self.area[self.free]))
         if self.self_collision is not None:

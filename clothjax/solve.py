@@ -23,9 +23,9 @@ few hundred Newton steps (Cusick folds form on the way).
 
 Gradients of the drape with respect to the fabric and the scene come from the implicit
 function theorem at the equilibrium x*: for a loss L(x*), solve H λ = ∂L/∂x with
-H = ∇²E(x*) by lineax CG (matrix-free Hessian–vector products through `jax.jvp`),
-preconditioned by the banded factor of the tangent stiffness at x*, then
-dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentiated.
+H = ∇²E(x*) by CG (matrix-free Hessian–vector products through `jax.jvp`), preconditioned
+by the factor of the exact Hessian at x* (of the tangent stiffness where the equilibrium
+is a saddle), then dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentiated.
 """
 
 from __future__ import annotations
@@ -36,7 +36,6 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
@@ -323,46 +322,76 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     scene = scene.with_contacts(scene.expand(q_star))
     params = (scene, fabric)  # the same tree, with the candidates of q*
     grad_q = jax.grad(_free_energy)
-    stiffness = scene.tangent_stiffness(scene.expand(q_star), fabric)
-    first = scene.layout.factorise(stiffness)
-    # A marginally stable equilibrium may fail the factorisation: precondition with a
-    # slightly shifted matrix instead (CG still solves with the exact Hessian). In a slot of
-    # its own, not `first`'s: under vmap the cond runs both branches for every member, and
-    # replacing `first` would take the factor from the members that keep it.
+    x_star = scene.expand(q_star)
+    # Preconditioned by the factor of the exact Hessian, CG converges in a step or two. A
+    # saddle (a flat specimen in compression, which by symmetry stays flat) has an
+    # indefinite Hessian and no Cholesky factor: then the tangent stiffness's, and where
+    # even that fails (a marginally stable equilibrium) a slightly shifted one. Each in a slot
+    # of its own: under vmap a cond runs both branches for every member, and a factor that
+    # replaced another would take it from the members that keep it.
+    exact = scene.layout.factorise(scene.tangent_stiffness(x_star, fabric, exact=True))
+    stiffness = scene.tangent_stiffness(x_star, fabric)
+    tangent = lax.cond(exact.ok, lambda: exact, lambda: scene.layout.factorise(stiffness))
     shift = 1e-8 * jnp.max(jnp.abs(stiffness))
     factor = lax.cond(
-        first.ok, lambda: first,
+        tangent.ok, lambda: tangent,
         lambda: scene.layout.factorise(stiffness.at[scene.diagonal_slots].add(shift)),
     )
-    structure = jax.eval_shape(lambda: q_star)
-    hessian = lx.JacobianLinearOperator(
-        lambda q, args: grad_q(q, args), q_star, args=params,
-        tags=(lx.symmetric_tag, lx.positive_semidefinite_tag),
-    )
-    preconditioner = lx.FunctionLinearOperator(
-        lambda r: factor.solve(r.reshape(-1)).reshape(r.shape), structure,
-        tags=(lx.symmetric_tag, lx.positive_semidefinite_tag),
-    )
-    lam0 = preconditioner.mv(q_bar)
-    solution = lx.linear_solve(
-        hessian, q_bar, lx.CG(rtol=1e-10, atol=0.0, max_steps=IMPLICIT_CG_STEPS),
-        options={"preconditioner": preconditioner, "y0": lam0}, throw=False,
-    )
-    lam = scene.layout.release(first.token, scene.layout.release(factor.token, solution.value))
-    # whether CG converged, and how far λ is from solving H λ = ∂L/∂q, said on the host
-    # (a check inside the program would be a Python callback, which keeps jax from caching it)
+    _, hessian = jax.linearize(lambda q: grad_q(q, params), q_star)
+    precondition = lambda r: factor.solve(r.reshape(-1)).reshape(r.shape)
+    lam, steps = _conjugate_gradient(hessian, precondition, q_bar, precondition(q_bar), IMPLICIT_CG_RTOL,
+                                     IMPLICIT_CG_STEPS)
+    for token in (exact.token, tangent.token, factor.token):
+        lam = scene.layout.release(token, lam)
+    # how far λ is from solving H λ = ∂L/∂q, said on the host (a check inside the program
+    # would be a Python callback, which keeps jax from caching it)
     scale = jnp.maximum(jnp.linalg.norm(q_bar), jnp.finfo(q_bar.dtype).tiny)
-    relative = jnp.linalg.norm(hessian.mv(lam) - q_bar) / scale
-    _gradient_check((), solution.result == lx.RESULTS.successful, jnp.all(jnp.isfinite(lam)), relative,
-                    jnp.asarray(solution.stats["num_steps"], jnp.int64), jnp.asarray(lam.shape[0], jnp.int64),
-                    has_side_effect=True)
+    relative = jnp.linalg.norm(hessian(lam) - q_bar) / scale
+    _gradient_check((), steps < IMPLICIT_CG_STEPS, jnp.all(jnp.isfinite(lam)), relative,
+                    jnp.asarray(steps, jnp.int64), jnp.asarray(lam.shape[0], jnp.int64), has_side_effect=True)
     _, vjp = eqx.filter_vjp(lambda p: grad_q(q_star, p), params)
     (cotangent,) = vjp(lam)
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
 
 
-IMPLICIT_CG_STEPS = 100
-"""CG iterations at most in the implicit gradient's solve H λ = ∂L/∂x."""
+IMPLICIT_CG_STEPS = 1000
+"""CG iterations at most in the implicit gradient's solve H λ = ∂L/∂x (a stable drape takes
+one or two; a saddle, preconditioned by the tangent stiffness, a few hundred)."""
+
+IMPLICIT_CG_RTOL = 1e-10
+"""The implicit gradient's CG stops when its residual |H λ − ∂L/∂x| ≤ this × |∂L/∂x|."""
+
+
+def _conjugate_gradient(matvec: Callable, precondition: Callable, b: Float[Array, "n 3"], x0: Float[Array, "n 3"],
+                        rtol: float, max_steps: int) -> tuple[Float[Array, "n 3"], Int[Array, ""]]:
+    """Preconditioned conjugate gradients for H x = b (H symmetric, applied by `matvec`;
+    `precondition` applies a symmetric positive definite approximation of H⁻¹), from x0,
+    until the residual |r| ≤ rtol |b| (2-norms, as updated by the recurrence) or after
+    max_steps. Returns (x, steps taken).
+
+    Not lineax's CG: its test is per component, |rᵢ| ≤ rtol |bᵢ| (and the same for the
+    steps), which a zero component of b (a particle the loss does not see, a height that
+    no target has) never passes once round-off touches rᵢ: every solve ran to its limit."""
+    bound = (rtol * jnp.linalg.norm(b)) ** 2
+
+    def going(state):
+        _, r, _, gamma, k = state
+        return (k < max_steps) & (jnp.vdot(r, r) > bound) & (gamma != 0)
+
+    def step(state):
+        x, r, p, gamma, k = state
+        hp = matvec(p)
+        curvature = jnp.vdot(p, hp)
+        alpha = jnp.where(curvature != 0, gamma / jnp.where(curvature != 0, curvature, 1.0), 0.0)
+        x, r = x + alpha * p, r - alpha * hp
+        z = precondition(r)
+        gamma_next = jnp.vdot(r, z)
+        return x, r, z + (gamma_next / gamma) * p, gamma_next, k + 1
+
+    r = b - matvec(x0)
+    z = precondition(r)
+    x, _, _, _, steps = lax.while_loop(going, step, (x0, r, z, jnp.vdot(r, z), jnp.asarray(0)))
+    return x, steps
 
 GRADIENT_RTOL = 1e-6
 """Relative residual |H λ − ∂L/∂x| / |∂L/∂x| of an implicit gradient's solve that stopped at

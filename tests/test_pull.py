@@ -52,6 +52,37 @@ def test_bias_extension_follows_the_pin_jointed_net(cotton):
     assert per_triangle.shape == (drape.faces.shape[-2],)
 
 
+def test_the_gradient_of_a_flat_bias_specimen_a_saddle_converges(cotton):
+    """Pulled on the bias, the specimen is compressed across in places: flat by symmetry,
+    it is a saddle of the energy (it would wrinkle out of its plane if pushed), so its
+    Hessian has no Cholesky factor. The implicit gradient of a loss that also sees the
+    heights (a scan's) still converges, with no `GradientWarning`, and matches central
+    differences (before 2026-12-21 it stopped at 100 CG iterations with a residual of 3–40 %)."""
+    import warnings
+
+    import equinox as eqx
+
+    extension = 0.03
+    cloth, scene = lab.pull_scene(0.30, 0.10, "bias")
+    moving = cloth.uv[:, 0] >= 0.30 * (1 - 1e-9)
+    clamped = eqx.tree_at(lambda s: s.positions, scene, scene.positions + np.where(moving[:, None], [extension, 0, 0], 0))
+    drape = lab.bias_extension(cotton, extension=extension)
+    x = drape.positions
+    assert float(jnp.ptp(x[:, 2])) == 0.0
+    assert not bool(clamped.layout.factorise(clamped.tangent_stiffness(x, cotton, exact=True)).ok)
+    weights = jax.random.normal(jax.random.PRNGKey(0), x.shape)
+
+    def loss(shear):
+        return jnp.sum(weights * lab.bias_extension(cotton.replace(shear=shear), extension=extension).positions)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", cj.GradientWarning)
+        gradient = float(jax.grad(loss)(cotton.shear))
+    h = 1e-4 * float(cotton.shear)
+    central = (float(loss(cotton.shear + h)) - float(loss(cotton.shear - h))) / (2 * h)
+    assert gradient == pytest.approx(central, rel=1e-6)
+
+
 def test_bias_mesh_follows_the_threads():
     cloth = cj.mesh.bias_rectangle(0.30, 0.10, 0.005)
     np.testing.assert_allclose(cloth.face_areas().sum(), 0.03, rtol=1e-12)
