@@ -79,16 +79,25 @@ def _force_tolerance(scene: Scene, fabric: Fabric, rtol: float) -> Float[Array, 
     return jnp.maximum(rtol * m * jnp.where(g > 0, g, 1.0), floor)
 
 
-def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int,
-         forcing: float = 1e-2) -> tuple[Array, Array]:
-    """Preconditioned conjugate gradients for A x = b (Steihaug's truncated CG): from x = 0,
-    at most `max_steps` iterations, stopping at ‖r‖ ≤ forcing ‖b‖ or when a search
-    direction has negative curvature. Then the last iterate is returned, or — at the
-    first iteration — the preconditioned gradient direction P b, which is downhill and,
-    unlike a Newton step of the positive definite model, leads away from saddle points.
+def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcing: float = 1e-2,
+         truncated: bool = True) -> tuple[Array, Array, Array]:
+    """Preconditioned conjugate gradients for A x = b from x = 0: at most `max_steps`
+    iterations, stopping at ‖r‖ ≤ forcing ‖b‖ (2-norms, as the recurrence updates r).
 
-    Returns (x, xᵀAx): the curvature along x comes with it (a CG iterate from 0 has
-    xᵀAx = bᵀx), so the caller need not apply A once more."""
+    truncated (Steihaug's, for a Newton step): also stop when a search direction has
+    negative curvature. Then the last iterate is returned, or — at the first iteration —
+    the preconditioned gradient direction P b, which is downhill and, unlike a Newton step
+    of the positive definite model, leads away from saddle points. Not truncated (a linear
+    solve, such as the implicit gradient's at a saddle, where A is indefinite): CG goes on
+    through negative curvature, which its recurrences allow with a positive definite
+    preconditioner, though they no longer guarantee convergence; only a direction of zero
+    curvature stops it.
+
+    Returns (x, xᵀAx, iterations): the curvature along x comes with it (a CG iterate from 0
+    has xᵀAx = bᵀx), so the caller need not apply A once more. (Not lineax's CG: its test
+    is per component, |rᵢ| ≤ rtol |bᵢ|, which a zero component of b, a particle the loss
+    does not see, never passes once round-off touches rᵢ: the implicit gradient's solves
+    all ran to their limit.)"""
     z = precondition(b)
     zero = jnp.zeros((), b.dtype)
     state = (jnp.zeros_like(b), zero, b, z, z, jnp.vdot(b, z), jnp.asarray(0), jnp.asarray(False))
@@ -102,7 +111,7 @@ def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int,
         x, xax, r, z, p, rz, k, _ = state
         ap = hvp(p)
         pap = jnp.vdot(p, ap)
-        negative = ~(pap > 0)
+        negative = ~(pap > 0) if truncated else (pap == 0)
         alpha = rz / jnp.where(negative, 1.0, pap)
         # negative curvature: keep x, or take P b if there is no iterate yet
         x = jnp.where(negative, jnp.where(k == 0, p, x), x + alpha * p)
@@ -114,8 +123,8 @@ def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int,
         done = negative | (jnp.linalg.norm(r) <= target)
         return x, xax, r, z, p, rz_new, k + 1, done
 
-    x, xax, *_ = lax.while_loop(cond, body, state)
-    return x, xax
+    x, xax, _, _, _, _, k, _ = lax.while_loop(cond, body, state)
+    return x, xax, k
 
 
 def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_growth: int = 4,
@@ -204,7 +213,7 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             grad = lambda y: jax.grad(_free_energy)(y, params)
             energy = lambda y: _free_energy(y, params)
             hvp = lambda d: jax.jvp(grad, (q,), (d,))[1] + mu * mdiag * d
-            dq, dq_curvature = _pcg(hvp, precondition, -g, cg_steps)
+            dq, dq_curvature, _ = _pcg(hvp, precondition, -g, cg_steps)
             finite = jnp.all(jnp.isfinite(dq)) & jnp.isfinite(dq_curvature)
             dq = jnp.where(finite, dq, 0.0)
             if max_move is None:
@@ -339,8 +348,7 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     )
     _, hessian = jax.linearize(lambda q: grad_q(q, params), q_star)
     precondition = lambda r: factor.solve(r.reshape(-1)).reshape(r.shape)
-    lam, steps = _conjugate_gradient(hessian, precondition, q_bar, precondition(q_bar), IMPLICIT_CG_RTOL,
-                                     IMPLICIT_CG_STEPS)
+    lam, _, steps = _pcg(hessian, precondition, q_bar, IMPLICIT_CG_STEPS, IMPLICIT_CG_RTOL, truncated=False)
     for token in (exact.token, tangent.token, factor.token):
         lam = scene.layout.release(token, lam)
     # how far λ is from solving H λ = ∂L/∂q, said on the host (a check inside the program
@@ -361,37 +369,6 @@ one or two; a saddle, preconditioned by the tangent stiffness, a few hundred).""
 IMPLICIT_CG_RTOL = 1e-10
 """The implicit gradient's CG stops when its residual |H λ − ∂L/∂x| ≤ this × |∂L/∂x|."""
 
-
-def _conjugate_gradient(matvec: Callable, precondition: Callable, b: Float[Array, "n 3"], x0: Float[Array, "n 3"],
-                        rtol: float, max_steps: int) -> tuple[Float[Array, "n 3"], Int[Array, ""]]:
-    """Preconditioned conjugate gradients for H x = b (H symmetric, applied by `matvec`;
-    `precondition` applies a symmetric positive definite approximation of H⁻¹), from x0,
-    until the residual |r| ≤ rtol |b| (2-norms, as updated by the recurrence) or after
-    max_steps. Returns (x, steps taken).
-
-    Not lineax's CG: its test is per component, |rᵢ| ≤ rtol |bᵢ| (and the same for the
-    steps), which a zero component of b (a particle the loss does not see, a height that
-    no target has) never passes once round-off touches rᵢ: every solve ran to its limit."""
-    bound = (rtol * jnp.linalg.norm(b)) ** 2
-
-    def going(state):
-        _, r, _, gamma, k = state
-        return (k < max_steps) & (jnp.vdot(r, r) > bound) & (gamma != 0)
-
-    def step(state):
-        x, r, p, gamma, k = state
-        hp = matvec(p)
-        curvature = jnp.vdot(p, hp)
-        alpha = jnp.where(curvature != 0, gamma / jnp.where(curvature != 0, curvature, 1.0), 0.0)
-        x, r = x + alpha * p, r - alpha * hp
-        z = precondition(r)
-        gamma_next = jnp.vdot(r, z)
-        return x, r, z + (gamma_next / gamma) * p, gamma_next, k + 1
-
-    r = b - matvec(x0)
-    z = precondition(r)
-    x, _, _, _, steps = lax.while_loop(going, step, (x0, r, z, jnp.vdot(r, z), jnp.asarray(0)))
-    return x, steps
 
 GRADIENT_RTOL = 1e-6
 """Relative residual |H λ − ∂L/∂x| / |∂L/∂x| of an implicit gradient's solve that stopped at
