@@ -381,7 +381,8 @@ class Scene(eqx.Module):
         in the layout's storage (banded or sparse), N/m. Pass `constant_stiffness(fabric)` when calling it repeatedly.
 
         exact: the elements' exact Hessians instead (`AbstractElements.hessian`: indefinite
-        where cloth is compressed; the bending and contacts are as in the tangent stiffness)."""
+        where cloth is compressed); the bending, contacts, self-collision and tethers are as
+        in the tangent stiffness either way."""
         flat = self.constant_stiffness(fabric) if constant is None else constant
         elements = (lambda e: e.hessian) if exact else (lambda e: e.tangent_stiffness)
         if self.stretch_shear is not None:
