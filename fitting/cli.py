@@ -251,17 +251,14 @@ def _garment_request(args) -> tuple[list, object]:
         raise UsageError(f"a garment is fitted to a 3D scan (points), not to a shadow contour: {args.target}")
     pattern, options = sewing_request(args, args.pattern)
     fabric = fabric_from_args(args)
-
-    def check(n: int) -> None:
-        if target.points.shape != (n, 3):
-            raise UsageError(f"the scan {args.target} has {len(target.points)} points; the {pattern.name} at "
-                             f"{100 * options['resolution']:g} cm has {n} particles: a garment scan must be "
-                             "registered to that mesh (`clothjax garment` with the same pattern and options "
-                             "writes it)")
-
-    check(garment.mesh_pattern(pattern, options["resolution"]).n_particles)  # in a second, before sewing
+    # the mesh `sew` will make (in a second, before minutes of sewing; `GarmentSetup` checks the sewn one)
+    n = garment.mesh_pattern(pattern, options["resolution"]).n_particles
+    if target.points.shape != (n, 3):
+        raise UsageError(f"the scan {args.target} has {len(target.points)} points; the {pattern.name} at "
+                         f"{100 * options['resolution']:g} cm has {n} particles: a garment scan must be "
+                         "registered to that mesh (`clothjax garment` with the same pattern and options "
+                         "writes it)")
     sewn = sew_from_args(args, pattern, fabric, options)
-    check(int(sewn.mesh.n_particles))
     return [("garment", target, {"garment": sewn, "noise": args.noise})], fabric
 
 
