@@ -381,9 +381,9 @@ class GradientWarning(UserWarning):
 
 def _report_gradient(args, results):
     converged, finite, relative, steps, particles = args
-    # CG stops at a relative 1e-10 in its own recurrence; past its limit, a recomputed
-    # residual of 1e-12–1e-10 still makes an exact gradient (seen in the demo's solves),
-    # and round-off floors it near 1e-5 of |∂L/∂x| even where CG converged (stiff membranes)
+    # Judged only where CG stopped at its limit: CG stops at IMPLICIT_CG_RTOL in its own
+    # recurrence, and the recomputed residual of a converged solve can sit at round-off,
+    # near 1e-5 of |∂L/∂x| in stiff membranes, without the gradient being approximate
     if not (bool(converged) or float(relative) <= GRADIENT_RTOL) or not bool(finite):
         warnings.warn(f"the implicit gradient's CG solve for {int(particles)} particles stopped after {int(steps)} "
                       f"iterations (its limit) with "
