@@ -9,7 +9,8 @@ particles by a damped, inexact Newton method:
   CHOLMOD (`clothjax.sparse`), with a narrower bending standing in for the exact one
   where the scene says so (`Scene.bending_preconditioner`);
 - that factor preconditions a few CG iterations on the exact Hessian + μM (matrix-free
-  Hessian–vector products by `jax.jvp`), which restores Newton's fast local convergence
+  Hessian–vector products: the gradient linearised once per step by `jax.linearize`,
+  so each product runs only the tangent part), which restores Newton's fast local convergence
   where the tangent stiffness drops compression terms (folding cloth);
 - a line search sets the step length (backtracking, or doubling while the energy falls);
   the damping μ, like the mass term M/Δt² of an implicit Euler step, takes short,
@@ -23,7 +24,7 @@ few hundred Newton steps (Cusick folds form on the way).
 
 Gradients of the drape with respect to the fabric and the scene come from the implicit
 function theorem at the equilibrium x*: for a loss L(x*), solve H λ = ∂L/∂x with
-H = ∇²E(x*) by CG (matrix-free Hessian–vector products through `jax.jvp`), preconditioned
+H = ∇²E(x*) by CG (matrix-free Hessian–vector products of the gradient linearised at x* by `jax.linearize`), preconditioned
 by the factor of the exact Hessian at x* (of the tangent stiffness where the equilibrium
 is a saddle), then dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentiated.
 """
@@ -210,9 +211,11 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             q, e, g, mu, step, k, _, _ = c
             # the self-collision candidates around q (the energy near q does not depend on them)
             params = (scene.with_contacts(scene.expand(q)), fabric)
-            grad = lambda y: jax.grad(_free_energy)(y, params)
             energy = lambda y: _free_energy(y, params)
-            hvp = lambda d: jax.jvp(grad, (q,), (d,))[1] + mu * mdiag * d
+            # linearised once per step, so CG's products only run the tangent part (the 1 cm
+            # skirt: 13 ms a product against 20 ms for a jvp of the gradient)
+            _, hessian = jax.linearize(lambda y: jax.grad(_free_energy)(y, params), q)
+            hvp = lambda d: hessian(d) + mu * mdiag * d
             dq, dq_curvature, _ = _pcg(hvp, precondition, -g, cg_steps)
             finite = jnp.all(jnp.isfinite(dq)) & jnp.isfinite(dq_curvature)
             dq = jnp.where(finite, dq, 0.0)
