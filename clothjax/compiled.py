@@ -274,7 +274,10 @@ class SavedPrograms:
             if exported is None:
                 return None
         out_tree = jax.tree.structure(out_skeleton)
-        flat = jax.jit(exported.call)
+        # every argument on the one device, committed or not: without in_shardings jit keys
+        # its cache on commitment too, and a call whose start shape came out of another
+        # program (committed) compiled the whole program again (17 s for a 2 cm skirt)
+        flat = jax.jit(exported.call, in_shardings=jax.sharding.SingleDeviceSharding(jax.devices()[0]))
         return lambda dynamic: jax.tree.unflatten(out_tree, flat(*jax.tree.leaves(dynamic)))
 
     def _save(self, path: Path, run: Callable, outputs: dict, in_tree, leaves):

@@ -174,6 +174,23 @@ def test_saved_programs_are_named_by_everything_their_trace_depends_on(tmp_path,
     assert not (tmp_path / "none").exists() and none.refused == 1
 
 
+def test_a_saved_program_compiles_once_for_committed_and_uncommitted_arguments(tmp_path, caplog):
+    # A settle started from another program's output (a committed array) after one started
+    # from host data compiled the whole saved program again: 17 s for a 2 cm skirt's tightening.
+    import logging
+
+    from clothjax.compiled import LRUJit, SavedPrograms
+
+    f = LRUJit(jnp.cumsum, saved=SavedPrograms(tmp_path))
+    np.testing.assert_array_equal(f(np.arange(3.0)), [0, 1, 3])
+    committed = jax.device_put(jnp.arange(3.0), jax.devices()[0])
+    assert committed.committed
+    with jax.log_compiles(), caplog.at_level(logging.WARNING):
+        np.testing.assert_array_equal(f(committed), [0, 1, 3])
+        np.testing.assert_array_equal(f(np.ones(3)), [1, 2, 3])
+    assert not [r for r in caplog.records if "Compiling" in r.getMessage() and "call" in r.getMessage()]
+
+
 def test_progress_reports_come_from_one_program_for_every_callback(cotton):
     from clothjax.solve import _settle
 
