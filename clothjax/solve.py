@@ -216,7 +216,7 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             # skirt: 13 ms a product against 20 ms for a jvp of the gradient)
             _, hessian = jax.linearize(lambda y: jax.grad(_free_energy)(y, params), q)
             hvp = lambda d: hessian(d) + mu * mdiag * d
-            dq, dq_curvature, _ = _pcg(hvp, precondition, -g, cg_steps)
+            dq, dq_curvature, _ = _pcg(hvp, precondition, -g, cg_steps, NEWTON_CG_FORCING)
             finite = jnp.all(jnp.isfinite(dq)) & jnp.isfinite(dq_curvature)
             dq = jnp.where(finite, dq, 0.0)
             if max_move is None:
@@ -364,6 +364,16 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     (cotangent,) = vjp(lam)
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
 
+
+NEWTON_CG_FORCING = 0.1
+"""A Newton step's CG stops when its residual |(H + μM) dq + ∇E| ≤ this × |∇E|. Measured
+(one run each, compiled anew, 2026-12-21): against 0.01, the 1 cm skirt took 282 Newton
+steps (both meshes) against 417 and 95 s against 170 s, the dress 223 s against 257 s (528
+steps against 458), the shirt as long (177 s, 174 s); at 2 cm the skirt 201 steps against
+216 and the sphere's sheet 242 against 329; four Cusick drapes 776 against 834 with 26 %
+fewer solves. 0.05, 0.2 and 0.3 took more steps than 0.1 on the 2 cm skirt (256, 252, 300).
+Most steps are far from the minimum, where a tighter linear solve buys nothing; near it
+the steps converge linearly at this rate instead of quadratically, a few steps more."""
 
 IMPLICIT_CG_STEPS = 1000
 """CG iterations at most in the implicit gradient's solve H λ = ∂L/∂x (a stable drape takes
