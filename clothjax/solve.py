@@ -371,7 +371,9 @@ NEWTON_CG_FORCING = 0.1
 steps (both meshes) against 417 and 95 s against 170 s, the dress 223 s against 257 s (528
 steps against 458), the shirt as long (177 s, 174 s); at 2 cm the skirt 201 steps against
 216 and the sphere's sheet 242 against 329; four Cusick drapes 776 against 834 with 26 %
-fewer solves. 0.05, 0.2 and 0.3 took more steps than 0.1 on the 2 cm skirt (256, 252, 300).
+fewer solves, but the drape of `benchmarks/mujoco_cusick.py` 148 against 83 (1.6× its time:
+each path through the folds is its own). 0.05, 0.2 and 0.3 took more steps than 0.1 on the
+2 cm skirt (256, 252, 300).
 Most steps are far from the minimum, where a tighter linear solve buys nothing; near it
 the steps converge linearly at this rate instead of quadratically, a few steps more."""
 
