@@ -24,8 +24,8 @@ few hundred Newton steps (Cusick folds form on the way).
 
 Gradients of the drape with respect to the fabric and the scene come from the implicit
 function theorem at the equilibrium x*: for a loss L(x*), solve H λ = ∂L/∂x with
-H = ∇²E(x*) by CG (matrix-free Hessian–vector products of the gradient linearised at x* by `jax.linearize`), preconditioned
-by the factor of the exact Hessian at x* (of the tangent stiffness where the equilibrium
+H = ∇²E(x*) by CG (matrix-free Hessian–vector products of the gradient linearised at x*
+by `jax.linearize`), preconditioned by the factor of the exact Hessian at x* (of the tangent stiffness where the equilibrium
 is a saddle), then dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentiated.
 """
 

@@ -182,13 +182,14 @@ def test_a_saved_program_compiles_once_for_committed_and_uncommitted_arguments(t
     from clothjax.compiled import LRUJit, SavedPrograms
 
     f = LRUJit(jnp.cumsum, saved=SavedPrograms(tmp_path))
-    np.testing.assert_array_equal(f(np.arange(3.0)), [0, 1, 3])
     committed = jax.device_put(jnp.arange(3.0), jax.devices()[0])
     assert committed.committed
     with jax.log_compiles(), caplog.at_level(logging.WARNING):
+        np.testing.assert_array_equal(f(np.arange(3.0)), [0, 1, 3])  # host data: uncommitted
         np.testing.assert_array_equal(f(committed), [0, 1, 3])
         np.testing.assert_array_equal(f(np.ones(3)), [1, 2, 3])
-    assert not [r for r in caplog.records if "Compiling" in r.getMessage() and "call" in r.getMessage()]
+    compiled = [r for r in caplog.records if r.getMessage().startswith("Compiling jit(call)")]
+    assert len(compiled) == 1  # the first call's, and no other
 
 
 def test_progress_reports_come_from_one_program_for_every_callback(cotton):
