@@ -25,8 +25,8 @@ few hundred Newton steps (Cusick folds form on the way).
 Gradients of the drape with respect to the fabric and the scene come from the implicit
 function theorem at the equilibrium x*: for a loss L(x*), solve H λ = ∂L/∂x with
 H = ∇²E(x*) by CG (matrix-free Hessian–vector products of the gradient linearised at x*
-by `jax.linearize`), preconditioned by the factor of the exact Hessian at x* (of the tangent stiffness where the equilibrium
-is a saddle), then dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentiated.
+by `jax.linearize`), preconditioned by the factor of the exact Hessian at x* (of the
+tangent stiffness where the equilibrium is a saddle), then dL/dθ = −λᵀ ∂(∇E)/∂θ. The solver's iterations are never differentiated.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def _force_tolerance(scene: Scene, fabric: Fabric, rtol: float) -> Float[Array, 
     return jnp.maximum(rtol * m * jnp.where(g > 0, g, 1.0), floor)
 
 
-def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcing: float = 1e-2,
+def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcing: float,
          truncated: bool = True) -> tuple[Array, Array, Array]:
     """Preconditioned conjugate gradients for A x = b from x = 0: at most `max_steps`
     iterations, stopping at ‖r‖ ≤ forcing ‖b‖ (2-norms, as the recurrence updates r).
