@@ -23,6 +23,7 @@ from .bending import AbstractBending, Bending, StructuredBending
 from .collision import SelfCollision
 from .compiled import to_device
 from .contact import Collider, Contact
+from .friction import SLIP, Friction
 from .creases import Creases
 from .elements import AbstractSprings, StretchShear
 from .fabric import GRAVITY, Fabric
@@ -70,6 +71,8 @@ class Scene(eqx.Module):
         self_collision: the barrier between the cloth's own layers (`SelfCollision`), or None.
         tethers: springs pulling particles to fixed points (`Tethers`: a guide towards a
             scan), or None (see `tethered`).
+        friction: the bodies' friction on the cloth, lagged at anchors (`Friction`; see
+            `with_friction`), or None (frictionless).
         gravity: (3,) gravitational acceleration, m/s² (lab scenes: (0, 0, −9.80665)).
         edges, edge_rest: (E, 2) mesh edges and their rest lengths (m), for strain limits.
         is_free: (N,) mask of the particles that move.
@@ -97,6 +100,7 @@ class Scene(eqx.Module):
     contact_slots: Int[Array, "n 3 3"] | None
     diagonal_slots: Int[Array, " m"]
     tethers: Tethers | None = None
+    friction: Friction | None = None
 
     @classmethod
     def build(
@@ -121,6 +125,8 @@ class Scene(eqx.Module):
         self_collision: float | None = None,
         self_collision_stiffness: float | None = None,
         self_collision_margin: float | None = None,
+        friction: float | None = None,
+        friction_slip: float = SLIP,
     ) -> "Scene":
         """Build a scene from a flat pattern.
 
@@ -170,6 +176,10 @@ class Scene(eqx.Module):
             self_collision_margin: how far beyond the thickness its candidate pairs reach,
                 m (default twice the thickness); `settle` moves no particle farther than
                 half of it in one Newton step.
+            friction: the colliders' friction coefficient μ on the cloth (`Friction`,
+                e.g. `FRICTION`), or None for frictionless contact. The scene starts with no
+                particle anchored (nothing touches yet); `with_friction` anchors them.
+            friction_slip: the slip length ε below which a particle sticks, m.
         """
         if solver not in ("auto", "banded", "sparse"):
             raise ValueError(f"solver must be 'auto', 'banded' or 'sparse', got {solver!r}")
@@ -188,6 +198,13 @@ class Scene(eqx.Module):
             raise MeshError(f"held must be a mask of {n_all} particles, got shape {held.shape}")
         if held.all():
             raise MeshError("every particle is held: nothing can move")
+        if friction is not None:
+            if not colliders:
+                raise ValueError("friction needs colliders to act between")
+            if not (np.isfinite(friction) and friction >= 0):
+                raise ValueError(f"the friction coefficient must be a non-negative number, got {friction}")
+            if not (np.isfinite(friction_slip) and friction_slip > 0):
+                raise ValueError(f"the friction's slip length must be a positive length in metres, got {friction_slip}")
 
         if area is None:
             area = cloth.vertex_areas()
@@ -288,6 +305,7 @@ class Scene(eqx.Module):
             creases_slots=None if creases is None else slots(creases.index),
             contact_slots=None if contact is None and self_collision is None else slots(free[:, None]),
             diagonal_slots=to_device(layout.diagonal_slots()),
+            friction=None if friction is None else Friction.none(n_all, friction, friction_slip),
         )
 
     # ------------------------------------------------------------------ state helpers
@@ -317,6 +335,15 @@ class Scene(eqx.Module):
             return self
         return eqx.tree_at(lambda s: s.self_collision, self, self.self_collision.with_candidates(x))
 
+    def with_friction(self, x: Float[Array, "N 3"]) -> "Scene":
+        """The scene with its friction lagged at positions x (`Friction.anchored`: each
+        particle's slip measured from x, with the contact's normal force there), itself
+        when it has none: call before settling from x. One compiled solve serves every
+        anchoring (the same arrays)."""
+        if self.friction is None:
+            return self
+        return eqx.tree_at(lambda s: s.friction, self, self.friction.anchored(x, self.contact, self.area))
+
     def tethered(self, targets: ArrayLike | None, stiffness: ArrayLike | None = None,
                  weight: ArrayLike | None = None) -> "Scene":
         """The scene with every particle pulled towards `targets` (N, 3) m by `Tethers` of
@@ -340,7 +367,7 @@ class Scene(eqx.Module):
 
     # ------------------------------------------------------------------ physics
     def _field_energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
-        """Everything but the explicit springs: membrane, bending, creases, contact, gravity, J."""
+        """Everything but the explicit springs: membrane, bending, creases, contact, friction, gravity, J."""
         e = -jnp.sum(self.mass(fabric) * (x @ self.gravity))
         for elements in (self.stretch_shear, self.bending, self.creases):
             if elements is not None:
@@ -351,6 +378,8 @@ class Scene(eqx.Module):
             e = e + self.self_collision.energy(x, self.area)
         if self.tethers is not None:
             e = e + self.tethers.energy(x, self.area)
+        if self.friction is not None:
+            e = e + self.friction.energy(x)
         return e
 
     def potential_energy(self, x: Float[Array, "N 3"], fabric: Fabric) -> Float[Array, ""]:
@@ -399,6 +428,8 @@ class Scene(eqx.Module):
         if self.tethers is not None:
             blocks = self.tethers.tangent_stiffness(self.area, self.free)
             flat = flat.at[self.contact_slots].add(blocks)
+        if self.friction is not None:
+            flat = flat.at[self.contact_slots].add(self.friction.tangent_stiffness(x, self.free))
         # Without the barrier XLA fuses the scatter into every consumer of the blocks and
         # recomputes it there (20× slower factorisation).
         return jax.lax.optimization_barrier(flat)
