@@ -103,7 +103,11 @@ def _fold_angles(pattern: str, resolution: float, x: np.ndarray) -> dict:
     mesh = garment.mesh_pattern(p, resolution)  # the command's own mesh: deterministic
     if mesh.creases is None or mesh.n_particles != len(x):
         return {}
-    angles = np.abs(np.degrees(np.asarray(mesh.creases.angles(jnp.asarray(x)))))
+    # the pleats' pressed folds; the seams' hinges rest flat
+    pressed = np.asarray(mesh.creases.rest_angle) != 0.0
+    if not pressed.any():
+        return {}
+    angles = np.abs(np.degrees(np.asarray(mesh.creases.angles(jnp.asarray(x)))))[pressed]
     return {"fold_angle_percentiles_deg": dict(zip(("0", "10", "50", "90"),
                                                    np.percentile(angles, [0, 10, 50, 90]).round(1).tolist()))}
 

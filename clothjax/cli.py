@@ -182,6 +182,10 @@ def add_sewing_arguments(p: argparse.ArgumentParser) -> None:
                         "(panels without a placement always are)")
     p.add_argument("--self-collision", type=number, default=None, metavar="THICKNESS",
                    help="keep the garment's layers this far apart, m (e.g. 0.002); default: no self-collision")
+    p.add_argument("--friction", type=number, default=None, metavar="MU",
+                   help="the body's friction coefficient on the garment (default 0.3); 0: frictionless")
+    p.add_argument("--free-seams", action="store_true",
+                   help="seams as free hinges, without the cloth's bending across them")
 
 
 def sewing_defaults() -> dict:
@@ -209,6 +213,9 @@ def sewing_request(args, pattern_name: str):
     if args.self_collision is not None and not 0 < args.self_collision < resolution:
         raise UsageError(f"--self-collision must be a positive thickness below the resolution, m, got "
                          f"{args.self_collision}")
+    friction = garment.FRICTION if args.friction is None else args.friction
+    if not 0 <= friction <= 2:
+        raise UsageError(f"--friction must be a coefficient from 0 (frictionless) to 2, got {args.friction}")
     coarse = garment.COARSE_SPACING if args.coarse is None else args.coarse
     if not (coarse == 0 or lo <= coarse <= hi):
         raise UsageError(f"--coarse must be 0 (none) or {lo}–{hi} m, got {args.coarse}")
@@ -226,7 +233,8 @@ def sewing_request(args, pattern_name: str):
     # before the first progress line: a panel that cannot be arranged is one line of error
     pattern = garment.arrange(pattern, body, wrap=args.wrap)
     options = dict(body=body, resolution=resolution, max_steps=args.max_steps, seam_tolerance=tolerance,
-                   self_collision=args.self_collision, coarse=coarse or None, wrap=args.wrap)
+                   self_collision=args.self_collision, coarse=coarse or None, wrap=args.wrap,
+                   friction=friction or None, seam_bending=not args.free_seams)
     return pattern, options
 
 

@@ -1,4 +1,5 @@
-"""Pressed creases: a rest fold held by the bending (a pleat's folds, a pressed edge).
+"""Pressed creases: a rest fold held by the bending (a pleat's folds, a pressed edge), and
+the bending across a seam (a hinge resting flat, `clothjax.garment.mesh_pattern`).
 
 A crease runs along a line where the cloth is cut for the ordinary bending: the two sides
 are separate sheets of particles joined by zero-length seam springs (so neither side's
@@ -69,10 +70,16 @@ class Creases(AbstractElements):
     def build(cls, index, rest_angle, length, direction, grain, width=CREASE_WIDTH) -> "Creases":
         """Hinges (E, 6) with rest angles (E,) rad, segment lengths (E,) m, the line's
         direction in the pattern (E,) rad, the cloth's grain there (E,) rad, and the crease
-        width(s) w, m."""
+        width(s) w, m. Direction and grain may be (E, k), one per side of a hinge whose sides
+        lie in k pieces of cloth cut differently (a seam's two panels): the rigidity across
+        the line is then the mean of the sides'."""
         index = np.asarray(index, np.int64).reshape(-1, 6)
-        rest_angle, length, direction, grain, width = (
-            np.broadcast_to(np.asarray(a, np.float64), (len(index),)) for a in (rest_angle, length, direction, grain, width))
+        rest_angle, length, width = (
+            np.broadcast_to(np.asarray(a, np.float64), (len(index),)) for a in (rest_angle, length, width))
+        # (E,) or (E, k): a hinge's k sides (a seam's two panels), their rigidities averaged
+        direction, grain = (np.asarray(a, np.float64) for a in (direction, grain))
+        sides = (len(index), max(direction.shape[1:] + grain.shape[1:], default=1))
+        direction, grain = (np.broadcast_to(a.reshape(a.shape + (1,) * (2 - a.ndim)), sides) for a in (direction, grain))
         if not np.all(np.isfinite(rest_angle) & (np.abs(rest_angle) <= np.pi)):
             raise ValueError("a crease's rest angle must be finite and within ±180°")
         if not np.all(np.isfinite(width) & (width > 0)):
@@ -81,7 +88,7 @@ class Creases(AbstractElements):
         # the warp, so the strip rigidity is (√B_w sin²α + √B_f cos²α)²
         alpha = direction - grain
         s2, c2 = np.sin(alpha) ** 2, np.cos(alpha) ** 2
-        weight = (length / width)[:, None] * np.stack([s2 * s2, s2 * c2, c2 * c2], 1)
+        weight = (length / width)[:, None] * np.stack([s2 * s2, s2 * c2, c2 * c2], -1).mean(1)
         return cls(index=to_device(index, dtype=jnp.int32), rest_angle=to_device(rest_angle),
                    weight=to_device(weight))
 

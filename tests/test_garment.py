@@ -250,6 +250,36 @@ def test_two_panels_sew_into_a_tube(cotton):
     assert ConvexHull(section).area == pytest.approx(2 * w, rel=0.05)  # a 2D hull's "area" is its perimeter
 
 
+def test_a_seam_bends_like_the_cloth_it_joins(cotton):
+    """A 4 cm cantilever (Γ ≈ 8 in cotton's warp) cut across its middle and sewn together
+    again: with the seam's bending (the default) it droops as the uncut strip does and is
+    smooth across the seam; with free seams (`seam_bending=False`) the outer half hangs
+    from the seam as from a hinge, kinked by over 50°."""
+    length, clamp = 0.04, 0.02
+    uncut = G.Pattern({"a": rectangle_panel(length + clamp, 0.02, translation=(-clamp, 0.0, 0.0))})
+    cut = G.Pattern({"a": rectangle_panel(length / 2 + clamp, 0.02, translation=(-clamp, 0.0, 0.0)),
+                     "b": rectangle_panel(length / 2, 0.02, translation=(length / 2, 0.0, 0.0))},
+                    (G.Stitch(G.SeamSide("a", 1), G.SeamSide("b", 3)),))
+
+    def droop(pattern, seam_bending):
+        m = G.mesh_pattern(pattern, 0.004, seam_bending=seam_bending)
+        scene = G.garment_scene(m, held=m.positions[:, 0] <= 1e-9, seam_stiffness=1e5)
+        return m, np.asarray(cj.settle(scene, cotton, max_steps=600).positions)
+
+    _, x_uncut = droop(uncut, True)
+    m, x_sewn = droop(cut, True)
+    _, x_free = droop(cut, False)
+    hinges = m.creases
+    # a hinge per seam segment, resting flat, flat in the flat placement
+    assert len(hinges.rest_angle) == len(m.seams) - 1 and np.all(np.asarray(hinges.rest_angle) == 0.0)
+    np.testing.assert_allclose(np.asarray(hinges.angles(m.positions)), 0.0, atol=1e-12)
+    assert G.mesh_pattern(cut, 0.004, seam_bending=False).creases is None
+    tip = lambda x: -x[:, 2].min()
+    assert tip(x_sewn) == pytest.approx(tip(x_uncut), rel=0.05)
+    assert np.max(np.abs(np.degrees(np.asarray(hinges.angles(x_sewn))))) < 5.0
+    assert np.min(np.abs(np.degrees(np.asarray(hinges.angles(x_free))))) > 50.0
+
+
 def test_a_sewn_tube_pressed_flat_keeps_its_layers_apart(cotton):
     """The tube above with its back panel held and gravity pulling the front onto it: with
     self-collision the front comes to rest one thickness from the back and no mesh edge

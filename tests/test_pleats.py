@@ -182,7 +182,8 @@ def test_the_shipped_pleated_skirt_folds_into_the_a_line_skirt():
         # each pleat lets in and folds away 2 × 3 cm
         assert hem(panel) - hem(plain.panels[name]) == pytest.approx(4 * 0.03, abs=1e-9)
     mesh = G.mesh_pattern(pleated, 0.03)
-    assert mesh.creases is not None and len(mesh.creases.rest_angle) == 8 * math.ceil(0.55 / 0.03)
+    # the pleats' hinges (the seams' rest flat)
+    assert mesh.creases is not None and np.count_nonzero(np.asarray(mesh.creases.rest_angle)) == 8 * math.ceil(0.55 / 0.03)
 
 
 def test_the_gradient_through_a_pleated_drape_sees_the_creases():

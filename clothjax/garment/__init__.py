@@ -17,13 +17,13 @@ from .library import SHIPPED, a_line_skirt, dress, pleated_skirt, shipped, t_shi
 from .meshing import GarmentMesh, mesh_pattern, pieces, transfer
 from .pattern import (Arc, CubicBezier, Cylinder, Edge, Fold, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
                       Stitch, dart, knife_pleat)
-from .sew import COARSE_SPACING, SEAM_STIFFNESS, SEAM_TOLERANCE, SewnGarment, body_and_mesh, garment_scene, seam_springs, sew
+from .sew import COARSE_SPACING, FRICTION, FRICTION_ROUND, SEAM_STIFFNESS, SEAM_TOLERANCE, SewnGarment, body_and_mesh, garment_scene, seam_springs, sew
 
 __all__ = [
     "PARTS", "Arrangement", "BodyPart", "Cylinder", "arrange", "body_parts", "infer_arrangement",
     "SHIPPED", "SewnGarment", "a_line_skirt", "body_and_mesh", "dress", "pleated_skirt", "sew", "shipped", "t_shirt",
     "Arc", "CubicBezier", "Edge", "Fold", "GarmentMesh", "Line", "Mannequin", "Panel", "Pattern", "PatternError", "QuadraticBezier",
-    "COARSE_SPACING", "SEAM_STIFFNESS", "SEAM_TOLERANCE", "SeamSide", "Stitch", "body_collider", "dart", "from_spec", "garment_scene", "knife_pleat",
+    "COARSE_SPACING", "FRICTION", "FRICTION_ROUND", "SEAM_STIFFNESS", "SEAM_TOLERANCE", "SeamSide", "Stitch", "body_collider", "dart", "from_spec", "garment_scene", "knife_pleat",
     "load_body",
     "mesh_pattern", "pieces", "transfer",
     "read_garmentcode", "seam_springs", "to_spec", "write_garmentcode",

@@ -35,7 +35,8 @@ class GarmentMesh:
         seam_length: (S,) the length of seam each pair stands for, m.
         stitch: (S,) the index of each pair's stitch in the pattern (−1: a pair joining a
             fold's two sides, or a tack).
-        creases: the folds' crease hinges (`clothjax.Creases`), or None.
+        creases: the folds' crease hinges and the seams' bending hinges (`clothjax.Creases`;
+            a seam's rest flat), or None.
     """
 
     cloth: Cloth
@@ -132,7 +133,7 @@ def _uniform(lo: float, hi: float, length: float, spacing: float, inside=()) -> 
 
 
 def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 30.0,
-                 length_tolerance: float = SEAM_EASE) -> GarmentMesh:
+                 length_tolerance: float = SEAM_EASE, seam_bending: bool = True) -> GarmentMesh:
     """Mesh every panel of the pattern with particles about `spacing` (m) apart, matched
     one to one along every stitch; triangles have no angle below `min_angle` (degrees).
 
@@ -140,7 +141,10 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
     particles along each fold are matched and joined like a seam's (`seams`, stitch −1),
     with a crease hinge per fold segment (`creases`); the pieces are placed folded about
     their folds (all but `PREFOLD_OPENING` of the pressed angle). Tacks join two outline
-    particles (stitch −1).
+    particles (stitch −1). With `seam_bending`, every stitch gets a hinge per segment that
+    bends like the cloth across it (`_seam_hinges`): without, a seam is a free hinge, along
+    which a sewn garment folds at no cost (sleeves folded back through the bodice at the
+    armholes; a two-panel cantilever kinked by 54° at its seam).
 
     Raises `PatternError` if the pattern does not validate (`Pattern.validate` with
     `length_tolerance`) or the spacing is not a positive length."""
@@ -273,6 +277,12 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
         run = ids[keep]
         return run if side.start <= side.end else run[::-1]
 
+    all_uv, all_faces = np.concatenate(uv), np.concatenate(faces)
+    grain_of = np.asarray([pattern.panels[n].grain for n in names])[np.concatenate(panel_of)]
+    edge_faces: dict[tuple[int, int], list[np.ndarray]] = {}  # a mesh edge → its triangles
+    for tri in all_faces:
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            edge_faces.setdefault((min(tri[i], tri[j]), max(tri[i], tri[j])), []).append(tri)
     for k, st in enumerate(pattern.stitches):
         a, b = side_ids(st.a), side_ids(st.b)
         if st.reverse:
@@ -287,10 +297,22 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
         seams.append(np.stack([a, b], 1)[keep])
         lengths.append(w[keep])
         owner.append(np.full(int(keep.sum()), k))
+        if seam_bending:
+            for hinge, length, direction, grain, width in _seam_hinges(a, b, edge_faces, all_uv, grain_of):
+                hinges.append(hinge)
+                hinge_angle.append(0.0)
+                hinge_length.append(length)
+                hinge_direction.append(direction)
+                hinge_grain.append(grain)
+                hinge_width.append(width)
     cat = lambda parts, shape, dtype: np.concatenate(parts) if parts else np.zeros(shape, dtype)
     creases = None
     if hinges:
-        creases = Creases.build(np.array(hinges), hinge_angle, hinge_length, hinge_direction, hinge_grain,
+        # a fold's hinge lies in one panel; a seam's joins two, each with its own direction
+        # and grain across the line: the rigidity across is the mean of the two sides'
+        two = lambda v: np.broadcast_to(np.asarray(v, float), (2,))
+        creases = Creases.build(np.array(hinges), hinge_angle, hinge_length,
+                                np.array([two(d) for d in hinge_direction]), np.array([two(g) for g in hinge_grain]),
                                 hinge_width)
     return GarmentMesh(
         cloth=Cloth(np.concatenate(uv), np.concatenate(faces), np.concatenate(grains)),
@@ -345,6 +367,38 @@ def _hinges(pair: np.ndarray, faces: np.ndarray, uv: np.ndarray, direction: np.n
         (left, first), (_, second) = sides
         hinges.append(first + second if left else second + first)
     return hinges
+
+
+def _seam_hinges(a: np.ndarray, b: np.ndarray, faces: dict, uv: np.ndarray, grain: np.ndarray):
+    """The bending across a seam: a hinge (`Creases` order) per segment of the stitch whose
+    matched particles are `a` and `b` (K,), resting flat (the sewn cloth continues smoothly
+    across the seam), with the width of a discrete-shell hinge, w = (A₁ + A₂) / (3ℓ) (Grinspun
+    et al. 2003: the bending energy ½ B κ² over the hinge's third of its two triangles), so
+    that the seam bends like the cloth on either side instead of being a free hinge.
+
+    A hinge of two triangles on opposite sides of the seam line has fold angle 0 when the
+    cloth continues flat across it, whichever side is taken as left and whichever way each
+    panel's front faces: `fold_angles` measures the two normals geometrically.
+
+    `faces` maps each mesh edge (i < j) to its triangles; `grain` is each particle's, rad.
+    Yields (hinge (6,), rest length ℓ m, the line's direction in each side's (u, v) (2,)
+    rad, each side's grain (2,) rad, width w m) for every segment whose two edges are
+    each on one triangle (both sides' boundary)."""
+    for j in range(len(a) - 1):
+        sides = []
+        for s0, s1 in ((a[j], a[j + 1]), (b[j], b[j + 1])):
+            on = faces.get((min(s0, s1), max(s0, s1)), [])
+            if len(on) != 1:
+                break
+            third = int(on[0][(on[0] != s0) & (on[0] != s1)][0])
+            d, o = uv[s1] - uv[s0], uv[third] - uv[s0]
+            sides.append(([int(s0), int(s1), third], float(np.linalg.norm(d)), abs(_cross(d, o)) / 2,
+                          math.atan2(d[1], d[0]), float(grain[third])))
+        if len(sides) < 2:
+            continue
+        (ia, la, area_a, da, ga), (ib, lb, area_b, db, gb) = sides
+        length = 0.5 * (la + lb)
+        yield ia + ib, length, (da, db), (ga, gb), (area_a + area_b) / (3.0 * length)
 
 
 def _fold_placements(panel, pieces, fold_keys, fold_sides, key_uv) -> list[tuple[np.ndarray, np.ndarray]]:

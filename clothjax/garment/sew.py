@@ -21,6 +21,7 @@ import numpy as np
 from ..collision import crossings
 from ..elements import Springs
 from ..fabric import GRAVITY
+from ..friction import FRICTION
 from ..scene import Scene
 from .arrange import arrange
 from .meshing import GarmentMesh, mesh_pattern, transfer
@@ -55,6 +56,15 @@ on an empty compiled-program cache each; Newton steps coarse + fine): skirt 168 
 232 s (198 + 180) against 258 s (289), with the same or smaller seam gaps. A 3 cm start
 was quicker for the skirt and shirt but slower for the dress (its bodice's narrow strips
 are one triangle wide there)."""
+
+FRICTION_ROUND = 40
+"""Newton steps between anchorings of the body's friction while sewing (`sew`'s
+`friction`): friction is lagged (`clothjax.Friction`), so each settle holds the particles
+touching the body where it started; sewing settles in rounds of at most this many steps,
+anchoring the friction afresh at each round's start, so cloth that reached the body in one
+round is held in the next. Measured at 2 cm from flat (seams' bending on, μ = 0.3, one
+settle, no tightening): the skirt 149 Newton steps against 898 frictionless (where it
+turned 31° about the waist), the dress 130 against 195."""
 
 MAX_MOVE = 0.01
 """Default farthest move of a particle in one Newton step while sewing, m: less than half
@@ -206,7 +216,7 @@ class SewnGarment:
 def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_stiffness: float = SEAM_STIFFNESS,
         seam_tolerance: float = SEAM_TOLERANCE, max_steps: int = 3000, max_move: float | None = MAX_MOVE,
         self_collision: float | None = None, coarse: float | None = COARSE_SPACING, wrap: bool = False,
-        progress=None) -> SewnGarment:
+        friction: float | None = FRICTION, seam_bending: bool = True, progress=None) -> SewnGarment:
     """Sew a pattern onto a body and drape it: the seed paper's 2D → 3D step in one solve.
 
     The panels start where the pattern places them (flat, or rolled onto cylinders around
@@ -239,6 +249,11 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         wrap: roll every placed panel onto a cylinder around a body part first, the one
             its name says, else the nearest (`arrange(..., wrap=True)`), `arrange.OFFSET`
             from the skin.
+        friction: the body's friction coefficient μ on the garment (`clothjax.Friction`,
+            anchored afresh every `FRICTION_ROUND` Newton steps), or None: frictionless,
+            when the garment is free to turn about the body.
+        seam_bending: the seams bend like the cloth (`mesh_pattern`'s `seam_bending`), or
+            (False) are free hinges.
         progress: optional callback(step, residual_N, energy_J, damping).
 
     Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
@@ -252,13 +267,15 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     start = time.perf_counter()
     pattern = arrange(pattern, body, wrap=wrap)  # the pattern itself if nothing is to arrange
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
-    mesh = mesh_pattern(pattern, resolution)
+    if friction is not None and not (np.isfinite(friction) and friction >= 0):
+        raise ValueError(f"the friction coefficient must be a non-negative number, got {friction}")
+    mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending)
     options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
-                   max_move=max_move, self_collision=self_collision, progress=progress)
+                   max_move=max_move, self_collision=self_collision, friction=friction, progress=progress)
     mesh_c, x0, coarse_steps, tightened = None, None, 0, 0
     if coarse is not None and coarse >= 2.0 * resolution:
         try:
-            mesh_c = mesh_pattern(pattern, coarse)
+            mesh_c = mesh_pattern(pattern, coarse, seam_bending=seam_bending)
         except PatternError:
             pass  # a part narrower than the coarse spacing: the fine mesh is sewn from flat
     if mesh_c is not None:
@@ -274,16 +291,17 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
 
 
 def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: float, max_steps: int, max_move,
-                 self_collision, progress, seam_tolerance: float, tightened: int = 0):
+                 self_collision, friction, progress, seam_tolerance: float, tightened: int = 0):
     """Sew `mesh` from `x0` (default: its panels' placement) with seams and contact
     already `tightened` times stiffened: one settle, then tightenings (`SEAM_TOLERANCE`)
-    up to `SEAM_ROUNDS` in all. Returns (positions, Newton steps, the last `Equilibrium`,
-    tightenings done in all, the scene as tightened)."""
+    up to `SEAM_ROUNDS` in all, each in rounds of `FRICTION_ROUND` steps with friction.
+    Returns (positions, Newton steps, the last `Equilibrium`, tightenings done in all, the
+    scene as tightened, its friction anchored where the last settle started)."""
     from ..solve import settle
 
     layers = {} if self_collision is None else dict(
         self_collision=self_collision, self_collision_margin=2.0 * (max_move or MAX_MOVE))
-    scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness, **layers)
+    scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness, friction=friction, **layers)
 
     def stiffen(scene):
         # The body's contact stiffens with the seams: a tighter seam pulls the garment
@@ -298,8 +316,21 @@ def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: flo
     for tightening in range(tightened, SEAM_ROUNDS + 1):
         if tightening > tightened:
             scene = stiffen(scene)
-        eq = settle(scene, fabric, x, max_steps=max_steps, throw=False, progress=progress, max_move=max_move)
-        x, steps = eq.positions, steps + int(eq.steps)
+        done = 0
+        # the rounds' steps counted on from each other's
+        report = None if progress is None else (lambda step, *rest: progress(done + step, *rest))
+        # Sewn from the placement, in rounds, each anchoring the cloth that reached the body
+        # since the last (all of FRICTION_ROUND steps: another step limit would compile
+        # the solve again); from a start already on the body (the coarse garment carried
+        # over), in one settle with the friction anchored at the start.
+        limit = FRICTION_ROUND if scene.friction is not None and x0 is None else max_steps
+        while True:
+            scene = scene.with_friction(x)
+            eq = settle(scene, fabric, x, max_steps=limit, throw=False, progress=report, max_move=max_move)
+            x, done = eq.positions, done + int(eq.steps)
+            if bool(eq.converged) or done >= max_steps or not np.all(np.isfinite(np.asarray(x))):
+                break
+        steps += done
         if not np.all(np.isfinite(np.asarray(x))):
             raise RuntimeError("sewing diverged (NaN positions): check that the fabric parameters are finite and "
                                "realistic, or try a coarser --resolution")
