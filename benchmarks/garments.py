@@ -19,7 +19,8 @@ Garments: the shipped skirt, shirt, dress and pleated skirt, and GarmentCode's o
 pencil dress, shirt, hoodie and jumpsuit (`tests/data/garmentcode/`, unmodified copies from its
 repository); `gc_shirt_unplaced` is GarmentCode's shirt with every panel's `translation` and
 `rotation` deleted, so the command arranges its panels round the body (`garment.arrange`).
-`--wrap` rolls placed panels round the body too (`clothjax garment --wrap`).
+`--wrap` rolls placed panels round the body too (`clothjax garment --wrap`); `--friction MU`
+and `--seam-bending` sew with the body's friction and bending seams (`clothjax garment`'s).
 """
 
 from __future__ import annotations
@@ -58,7 +59,8 @@ def _unplaced(path: str, folder: str) -> str:
 
 
 def sew(name: str, pattern: str, resolution: float, self_collision: float | None = None,
-        coarse: float | None = None, wrap: bool = False) -> dict:
+        coarse: float | None = None, wrap: bool = False, friction: float | None = None,
+        seam_bending: bool = False) -> dict:
     from clothjax.garment import Mannequin
 
     with tempfile.TemporaryDirectory() as out, tempfile.TemporaryDirectory() as source:
@@ -68,13 +70,16 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
         layers = [] if self_collision is None else ["--self-collision", str(self_collision)]
         layers += [] if coarse is None else ["--coarse", str(coarse)]
         layers += ["--wrap"] if wrap else []
+        layers += [] if friction is None else ["--friction", str(friction)]
+        layers += ["--seam-bending"] if seam_bending else []
         # an empty compiled-program cache: the time includes every compilation
         env = {**os.environ, "CLOTHJAX_CACHE": str(Path(out) / "compiled")}
         proc = subprocess.run([sys.executable, "-m", "clothjax.cli", "garment", pattern, "--resolution",
                                str(resolution), "--out", out, *layers], capture_output=True, text=True, env=env)
         wall = time.perf_counter() - start
         record = {"garment": name, "resolution_m": resolution, "self_collision_m": self_collision,
-                  "coarse_m": coarse, "wrap": wrap, "wall_s": round(wall, 1), "exit": proc.returncode}
+                  "coarse_m": coarse, "wrap": wrap, "friction": friction, "seam_bending": seam_bending,
+                  "wall_s": round(wall, 1), "exit": proc.returncode}
         if proc.returncode != 0:
             record["error"] = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
             return record
@@ -120,10 +125,12 @@ def main():
     p.add_argument("--coarse", type=float, metavar="SPACING",
                    help="`clothjax garment --coarse` (default: the command's; 0 sews the fine mesh from flat)")
     p.add_argument("--wrap", action="store_true", help="`clothjax garment --wrap`: placed panels rolled round the body")
+    p.add_argument("--friction", type=float, metavar="MU", help="`clothjax garment --friction`: the body's friction")
+    p.add_argument("--seam-bending", action="store_true", help="`clothjax garment --seam-bending`")
     args = p.parse_args()
     for name in args.only or GARMENTS:
-        print(json.dumps(sew(name, GARMENTS[name], args.resolution, args.self_collision, args.coarse, args.wrap)),
-              flush=True)
+        print(json.dumps(sew(name, GARMENTS[name], args.resolution, args.self_collision, args.coarse, args.wrap,
+                             args.friction, args.seam_bending)), flush=True)
 
 
 if __name__ == "__main__":

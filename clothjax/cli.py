@@ -183,9 +183,9 @@ def add_sewing_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--self-collision", type=number, default=None, metavar="THICKNESS",
                    help="keep the garment's layers this far apart, m (e.g. 0.002); default: no self-collision")
     p.add_argument("--friction", type=number, default=None, metavar="MU",
-                   help="the body's friction coefficient on the garment (default 0.3); 0: frictionless")
-    p.add_argument("--free-seams", action="store_true",
-                   help="seams as free hinges, without the cloth's bending across them")
+                   help="the body's friction coefficient on the garment, e.g. 0.3 (default: frictionless)")
+    p.add_argument("--seam-bending", action="store_true",
+                   help="seams bend like the cloth across them (default: free hinges); use with --friction")
 
 
 def sewing_defaults() -> dict:
@@ -213,7 +213,7 @@ def sewing_request(args, pattern_name: str):
     if args.self_collision is not None and not 0 < args.self_collision < resolution:
         raise UsageError(f"--self-collision must be a positive thickness below the resolution, m, got "
                          f"{args.self_collision}")
-    friction = garment.FRICTION if args.friction is None else args.friction
+    friction = 0.0 if args.friction is None else args.friction
     if not 0 <= friction <= 2:
         raise UsageError(f"--friction must be a coefficient from 0 (frictionless) to 2, got {args.friction}")
     coarse = garment.COARSE_SPACING if args.coarse is None else args.coarse
@@ -234,7 +234,7 @@ def sewing_request(args, pattern_name: str):
     pattern = garment.arrange(pattern, body, wrap=args.wrap)
     options = dict(body=body, resolution=resolution, max_steps=args.max_steps, seam_tolerance=tolerance,
                    self_collision=args.self_collision, coarse=coarse or None, wrap=args.wrap,
-                   friction=friction or None, seam_bending=not args.free_seams)
+                   friction=friction or None, seam_bending=args.seam_bending)
     return pattern, options
 
 

@@ -117,6 +117,8 @@ def test_unknown_shipped_garment():
     (["garment", "skirt", "--out", "{d}", "--coarse", "-0.03"], "--coarse must be 0 (none) or"),
     (["garment", "skirt", "--out", "{d}", "--coarse", "nan"], "--coarse must be 0 (none) or"),
     (["garment", "skirt", "--out", "{d}", "--self-collision", "nan"], "--self-collision must be a positive thickness"),
+    (["garment", "skirt", "--out", "{d}", "--friction", "-0.2"], "--friction must be a coefficient"),
+    (["garment", "skirt", "--out", "{d}", "--friction", "nan"], "--friction must be a coefficient"),
     (["garment", "skirt", "--out", "{d}", "--mannequin", "knees=0.4"], "NAME one of height, bust"),
     (["garment", "skirt", "--out", "{d}", "--mannequin", "hips=wide"], "expected a number for hips"),
     (["garment", "skirt", "--out", "{d}", "--mannequin", "hips=99"], "girths are in metres"),

@@ -17,7 +17,8 @@ from .library import SHIPPED, a_line_skirt, dress, pleated_skirt, shipped, t_shi
 from .meshing import GarmentMesh, mesh_pattern, pieces, transfer
 from .pattern import (Arc, CubicBezier, Cylinder, Edge, Fold, Line, Panel, Pattern, PatternError, QuadraticBezier, SeamSide,
                       Stitch, dart, knife_pleat)
-from .sew import COARSE_SPACING, FRICTION, FRICTION_ROUND, SEAM_STIFFNESS, SEAM_TOLERANCE, SewnGarment, body_and_mesh, garment_scene, seam_springs, sew
+from ..friction import FRICTION
+from .sew import COARSE_SPACING, FRICTION_ROUND, SEAM_STIFFNESS, SEAM_TOLERANCE, SewnGarment, body_and_mesh, garment_scene, seam_springs, sew
 
 __all__ = [
     "PARTS", "Arrangement", "BodyPart", "Cylinder", "arrange", "body_parts", "infer_arrangement",

@@ -133,7 +133,7 @@ def _uniform(lo: float, hi: float, length: float, spacing: float, inside=()) -> 
 
 
 def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 30.0,
-                 length_tolerance: float = SEAM_EASE, seam_bending: bool = True) -> GarmentMesh:
+                 length_tolerance: float = SEAM_EASE, seam_bending: bool = False) -> GarmentMesh:
     """Mesh every panel of the pattern with particles about `spacing` (m) apart, matched
     one to one along every stitch; triangles have no angle below `min_angle` (degrees).
 

@@ -21,7 +21,6 @@ import numpy as np
 from ..collision import crossings
 from ..elements import Springs
 from ..fabric import GRAVITY
-from ..friction import FRICTION
 from ..scene import Scene
 from .arrange import arrange
 from .meshing import GarmentMesh, mesh_pattern, transfer
@@ -59,12 +58,12 @@ are one triangle wide there)."""
 
 FRICTION_ROUND = 40
 """Newton steps between anchorings of the body's friction while sewing (`sew`'s
-`friction`): friction is lagged (`clothjax.Friction`), so each settle holds the particles
-touching the body where it started; sewing settles in rounds of at most this many steps,
-anchoring the friction afresh at each round's start, so cloth that reached the body in one
-round is held in the next. Measured at 2 cm from flat (seams' bending on, μ = 0.3, one
-settle, no tightening): the skirt 149 Newton steps against 898 frictionless (where it
-turned 31° about the waist), the dress 130 against 195."""
+`friction`): friction is lagged (`clothjax.Friction`), so a settle holds the particles
+touching the body where it started; sewn from its placement, a garment settles in rounds of
+at most this many steps, each anchoring the cloth that reached the body since the last.
+Without friction, the skirt with bending seams sewn at 2 cm turned 31° about the waist in
+898 Newton steps (201 with free seams); with it, the 1 cm skirt took 180 coarse + 97 fine
+steps (`benchmarks/garments.py`, 2026-12-22)."""
 
 MAX_MOVE = 0.01
 """Default farthest move of a particle in one Newton step while sewing, m: less than half
@@ -216,7 +215,7 @@ class SewnGarment:
 def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_stiffness: float = SEAM_STIFFNESS,
         seam_tolerance: float = SEAM_TOLERANCE, max_steps: int = 3000, max_move: float | None = MAX_MOVE,
         self_collision: float | None = None, coarse: float | None = COARSE_SPACING, wrap: bool = False,
-        friction: float | None = FRICTION, seam_bending: bool = True, progress=None) -> SewnGarment:
+        friction: float | None = None, seam_bending: bool = False, progress=None) -> SewnGarment:
     """Sew a pattern onto a body and drape it: the seed paper's 2D → 3D step in one solve.
 
     The panels start where the pattern places them (flat, or rolled onto cylinders around
@@ -250,10 +249,15 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
             its name says, else the nearest (`arrange(..., wrap=True)`), `arrange.OFFSET`
             from the skin.
         friction: the body's friction coefficient μ on the garment (`clothjax.Friction`,
-            anchored afresh every `FRICTION_ROUND` Newton steps), or None: frictionless,
-            when the garment is free to turn about the body.
-        seam_bending: the seams bend like the cloth (`mesh_pattern`'s `seam_bending`), or
-            (False) are free hinges.
+            e.g. `FRICTION`; sewn from the placement, the cloth that reached the body is
+            anchored every `FRICTION_ROUND` Newton steps), or None (the default):
+            frictionless, the garment free to turn about the body. Off by default: with it a
+            drape depends on its history, and a garment fit started from a drape sewn in
+            another fabric is held near that drape (the 3 cm skirt's fit found 0.66 × the
+            bend; see the README).
+        seam_bending: the seams bend like the cloth (`mesh_pattern`'s `seam_bending`; use
+            it with friction: without, the skirt turns about the waist), or (False, the
+            default) are free hinges.
         progress: optional callback(step, residual_N, energy_J, damping).
 
     Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
@@ -294,7 +298,8 @@ def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: flo
                  self_collision, friction, progress, seam_tolerance: float, tightened: int = 0):
     """Sew `mesh` from `x0` (default: its panels' placement) with seams and contact
     already `tightened` times stiffened: one settle, then tightenings (`SEAM_TOLERANCE`)
-    up to `SEAM_ROUNDS` in all, each in rounds of `FRICTION_ROUND` steps with friction.
+    up to `SEAM_ROUNDS` in all; with friction and from the placement (`x0` None), each in
+    rounds of `FRICTION_ROUND` steps.
     Returns (positions, Newton steps, the last `Equilibrium`, tightenings done in all, the
     scene as tightened, its friction anchored where the last settle started)."""
     from ..solve import settle
