@@ -336,10 +336,10 @@ class Scene(eqx.Module):
         return eqx.tree_at(lambda s: s.self_collision, self, self.self_collision.with_candidates(x))
 
     def with_friction(self, x: Float[Array, "N 3"]) -> "Scene":
-        """The scene with its friction lagged at positions x (`Friction.anchored`: each
-        particle's slip measured from x, with the contact's normal force there), itself
-        when it has none: call before settling from x. One compiled solve serves every
-        anchoring (the same arrays)."""
+        """The scene with its friction lagged at positions x (`Friction.anchored`: the
+        contact's normal forces there, and the particles not in contact at the last
+        anchoring anchored at x), itself when it has none: call before settling from x.
+        One compiled solve serves every anchoring (the same arrays)."""
         if self.friction is None:
             return self
         return eqx.tree_at(lambda s: s.friction, self, self.friction.anchored(x, self.contact, self.area))

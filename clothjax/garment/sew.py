@@ -333,7 +333,8 @@ def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: flo
             scene = scene.with_friction(x)
             eq = settle(scene, fabric, x, max_steps=limit, throw=False, progress=report, max_move=max_move)
             x, done = eq.positions, done + int(eq.steps)
-            if bool(eq.converged) or done >= max_steps or not np.all(np.isfinite(np.asarray(x))):
+            if (limit == max_steps or bool(eq.converged) or done >= max_steps
+                    or not np.all(np.isfinite(np.asarray(x)))):
                 break
         steps += done
         if not np.all(np.isfinite(np.asarray(x))):
