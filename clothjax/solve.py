@@ -365,17 +365,15 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
     return jax.tree.map(lambda c: None if c is None else -c, cotangent, is_leaf=lambda c: c is None)
 
 
-NEWTON_CG_FORCING = 0.1
-"""A Newton step's CG stops when its residual |(H + μM) dq + ∇E| ≤ this × |∇E|. Measured
-(one run each, compiled anew, 2026-12-21): against 0.01, the 1 cm skirt took 282 Newton
-steps (both meshes) against 417 and 95 s against 170 s, the dress 223 s against 257 s (528
-steps against 458), the shirt as long (177 s, 174 s); at 2 cm the skirt 201 steps against
-216 and the sphere's sheet 242 against 329; four Cusick drapes 776 against 834 with 26 %
-fewer solves, but the drape of `benchmarks/mujoco_cusick.py` 148 against 83 (1.6× its time:
-each path through the folds is its own). 0.05, 0.2 and 0.3 took more steps than 0.1 on the
-2 cm skirt (256, 252, 300).
-Most steps are far from the minimum, where a tighter linear solve buys nothing; near it
-the steps converge linearly at this rate instead of quadratically, a few steps more."""
+NEWTON_CG_FORCING = 0.01
+"""A Newton step's CG stops when its residual |(H + μM) dq + ∇E| ≤ this × |∇E|. A tenth was
+tried (2026-12-21, one run each, compiled anew): the 1 cm skirt took 282 Newton steps
+against 417 and 95 s against 170 s, the dress 223 s against 257 s, the shirt as long, the
+sphere's 2 cm sheet 242 steps against 329; but the drape of `benchmarks/mujoco_cusick.py`
+148 against 83 (1.6× its time), and the 3 cm skirt's garment fit from the shell (`pytest -m
+slow -k garment_fit_command`, fitted from 3× the bend) found 1.77 × the bend instead of
+within 5 % (it passes with a hundredth): the looser steps led the fit's settles onto
+another fold branch. So a hundredth, until the solves a fit makes are safe from that."""
 
 IMPLICIT_CG_STEPS = 1000
 """CG iterations at most in the implicit gradient's solve H λ = ∂L/∂x (a stable drape takes
