@@ -88,7 +88,6 @@ class Friction(eqx.Module):
         stop = jax.lax.stop_gradient
         return Friction(stop(anchors), stop(normals), stop(magnitude), self.coefficient, self.slip)
 
-
     def _slip(self, x: Float[Array, "N 3"]) -> tuple[Array, Array]:
         """(|t|², |t|) of each particle's tangential slip t from its anchor."""
         d = x - self.anchors

@@ -277,12 +277,13 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
         run = ids[keep]
         return run if side.start <= side.end else run[::-1]
 
-    all_uv, all_faces = np.concatenate(uv), np.concatenate(faces)
-    grain_of = np.asarray([pattern.panels[n].grain for n in names])[np.concatenate(panel_of)]
-    edge_faces: dict[tuple[int, int], list[np.ndarray]] = {}  # a mesh edge → its triangles
-    for tri in all_faces:
-        for i, j in ((0, 1), (1, 2), (2, 0)):
-            edge_faces.setdefault((min(tri[i], tri[j]), max(tri[i], tri[j])), []).append(tri)
+    if seam_bending:
+        all_uv, all_faces = np.concatenate(uv), np.concatenate(faces)
+        grain_of = np.asarray([pattern.panels[n].grain for n in names])[np.concatenate(panel_of)]
+        edge_faces: dict[tuple[int, int], list[np.ndarray]] = {}  # a mesh edge → its triangles
+        for tri in all_faces:
+            for i, j in ((0, 1), (1, 2), (2, 0)):
+                edge_faces.setdefault((min(tri[i], tri[j]), max(tri[i], tri[j])), []).append(tri)
     for k, st in enumerate(pattern.stitches):
         a, b = side_ids(st.a), side_ids(st.b)
         if st.reverse:

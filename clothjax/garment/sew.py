@@ -271,8 +271,6 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     start = time.perf_counter()
     pattern = arrange(pattern, body, wrap=wrap)  # the pattern itself if nothing is to arrange
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
-    if friction is not None and not (np.isfinite(friction) and friction >= 0):
-        raise ValueError(f"the friction coefficient must be a non-negative number, got {friction}")
     mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending)
     options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
                    max_move=max_move, self_collision=self_collision, friction=friction, progress=progress)
