@@ -22,8 +22,8 @@ def register(sub) -> None:
     fit = sub.add_parser("fit", help="calibrate a fabric to a measured drape (writes .h5 + .png report)")
     fit.add_argument("scene", choices=SCENES + ("kes", "garment"), nargs="?",
                      help="the test; kes: Kawabata readings compared with the fabric itself (--kes-b, --kes-g); "
-                          "garment: a garment sewn from --pattern in the start fabric, against its registered "
-                          "scan (--target)")
+                          "garment: a garment sewn from --pattern in the start fabric, against its scan "
+                          "(--target: registered, or a point cloud)")
     fit.add_argument("--batch", metavar="MEASUREMENTS.csv",
                      help="fit many fabrics: one row per fabric, columns scene and this command's options "
                           "(target, free, bending_length, dc, density, ...); in parallel (--engine, --workers), "
@@ -62,10 +62,11 @@ def register(sub) -> None:
     fit.add_argument("--maxiter", type=int, default=40, help="BFGS iterations at most")
     fit.add_argument("--resume", action="store_true", help="continue an interrupted fit from its checkpoint")
     fit.add_argument("--pattern", help="garment: a shipped garment (skirt, shirt, dress) or a GarmentCode "
-                                       "specification (.json); --target is its scan registered to the mesh "
+                                       "specification (.json); --target is its scan: registered to the mesh "
                                        "that `clothjax garment` writes for the same pattern and options "
-                                       "(one point per particle, in its order: .h5 'points' or 'positions', "
-                                       ".csv, .xyz)")
+                                       "(one point per particle, in its order), or a point cloud of more "
+                                       "points anywhere on the garment, registered by the fit (.h5 'points' "
+                                       "or 'positions', .csv, .xyz)")
     add_sewing_arguments(fit)
     fit.set_defaults(handler=_cmd_fit)
 
@@ -253,13 +254,18 @@ def _garment_request(args) -> tuple[list, object]:
     fabric = fabric_from_args(args)
     # the mesh `sew` will make (in a second, before minutes of sewing; `GarmentSetup` checks the sewn one)
     n = garment.mesh_pattern(pattern, options["resolution"]).n_particles
-    if target.points.shape != (n, 3):
+    registered = len(target.points) == n
+    if len(target.points) < n:
         raise UsageError(f"the scan {args.target} has {len(target.points)} points; the {pattern.name} at "
-                         f"{100 * options['resolution']:g} cm has {n} particles: a garment scan must be "
-                         "registered to that mesh (`clothjax garment` with the same pattern and options "
-                         "writes it)")
+                         f"{100 * options['resolution']:g} cm has {n} particles: a garment scan is either "
+                         "registered to that mesh (one point per particle, in its order, as `clothjax garment` "
+                         "writes it) or a point cloud of at least as many points, which the fit registers")
     sewn = sew_from_args(args, pattern, fabric, options)
-    return [("garment", target, {"garment": sewn, "noise": args.noise})], fabric
+    if not registered:
+        print(f"the scan's {len(target.points)} points are not one per particle of the {pattern.name} at "
+              f"{100 * options['resolution']:g} cm ({n}): registering them to the sewn garment",
+              file=sys.stderr, flush=True)
+    return [("garment", target, {"garment": sewn, "noise": args.noise, "registered": registered})], fabric
 
 
 def _lab_numbers(args):

@@ -34,7 +34,7 @@ from clothjax import Drape, Fabric, lab
 from clothjax.fabric import KES_B, KES_G
 
 from . import losses
-from .garments import TETHER, GarmentSetup, garment_drape
+from .garments import MAX_STEPS, TETHER, GarmentSetup, garment_drape
 from .targets import (KES, LAB_NUMBERS, BendingLength, DrapeCoefficient, ForceExtension, PointCloud, ShadowContour,
                       ShearAngles, check_units, load_target)
 from .threads import each
@@ -475,12 +475,16 @@ def make_term(scene, target, kwargs: dict, start: Fabric, noise: float, threads:
 
 
 GARMENT_OPTIONS = ("tether", "max_steps")
-"""The garment scene's own keyword arguments (see `garments.garment_drape`)."""
+"""The garment scene's own keyword arguments (see `garments.garment_drape`), beside
+`garment=` and `registered=`."""
 
 
 def _garment_term(target, kwargs: dict, noise: float) -> Term:
-    """A sewn garment (kwargs' "garment") against its registered scan (`fitting.garments`)."""
+    """A sewn garment (kwargs' "garment") against its scan (`fitting.garments`): registered
+    (one point per particle) or a point cloud, registered here (kwargs' "registered": None
+    to tell by the number of points, `GarmentSetup.from_sewn`)."""
     sewn = kwargs.pop("garment", None)
+    registered = kwargs.pop("registered", None)
     if sewn is None or not hasattr(sewn, "mesh"):
         raise ValueError("the garment scene needs garment= the garment sewn on its body "
                          "(a clothjax.garment.SewnGarment, from clothjax.garment.sew)")
@@ -497,7 +501,10 @@ def _garment_term(target, kwargs: dict, noise: float) -> Term:
     if not isinstance(target, PointCloud):
         raise ValueError("a garment is fitted to a 3D scan (points), not to a shadow contour")
     check_units(target, float(np.ptp(np.asarray(sewn.positions), axis=0).max()), what="the sewn garment")
-    setup = GarmentSetup.from_sewn(sewn, target.points)
+    if registered not in (None, True, False):
+        raise ValueError(f"registered must be True, False or None (tell by the number of points), got {registered!r}")
+    setup = GarmentSetup.from_sewn(sewn, target.points, registered=registered, tether=tether,
+                                   max_steps=kwargs.get("max_steps", MAX_STEPS))
     return Term("garment", tuple(sorted(kwargs.items())), "points", jnp.asarray(target.points), jnp.asarray(noise),
                 setup=setup)
 

@@ -287,7 +287,13 @@ class _Sewn:
     ({"garment": _Sewn(), "tether": -1.0}, _Sewn.positions, "tether must be a positive"),
     ({"garment": _Sewn(), "max_steps": 0}, _Sewn.positions, "max_steps must be a whole number"),
     ({"garment": _Sewn()}, np.full(360, 0.1), "3D scan"),
-    ({"garment": _Sewn()}, _Sewn.positions[[0, 1, 2, 3, 3]], r"registered to the sewn garment: one point per particle, \(4, 3\)"),
+    ({"garment": _Sewn(), "registered": True}, _Sewn.positions[[0, 1, 2, 3, 3]],
+     r"registered garment scan has one point per particle of the sewn garment, \(4, 3\)"),
+    ({"garment": _Sewn(), "registered": "yes"}, _Sewn.positions, "registered must be True, False or None"),
+    ({"garment": _Sewn()}, _Sewn.positions[[0, 1, 2, 3, 3]], "no scene to settle in"),
+    ({"garment": _Sewn(), "registered": False}, _Sewn.positions[:3],
+     r"unregistered garment scan needs at least one point per particle of the sewn garment \(4\)"),
+    ({"garment": _Sewn()}, _Sewn.positions[:2], "at least 3 points"),
     ({"garment": _Sewn()}, 1e3 * _Sewn.positions, "millimetres"),
 ])
 def test_garment_fit_bad_input_names_the_problem(cotton, kwargs, target, match):
@@ -303,6 +309,7 @@ class _StripAsGarment:
         cloth, self.scene = lab.cantilever_scene()
         self.mesh = type("Mesh", (), {"n_particles": cloth.n_particles, "cloth": cloth})()
         self.positions = np.asarray(cj.settle(self.scene, fabric).positions)
+        self.fabric = fabric
 
 
 def test_garment_scene_fits_a_registered_scan(cotton):
@@ -319,6 +326,53 @@ def test_garment_scene_fits_a_registered_scan(cotton):
     start = cotton.replace(bend=1.5 * cotton.bend)
     result = fitting.fit("garment", points, fabric=start, free=("bend",), garment=_StripAsGarment(start),
                          noise=1e-3, discretisation=False)
+    assert result.converged, result.message
+    fitted, sd = float(result.values["bend"][0] / cotton.bend[0]), float(result.relative_stderr()["bend"][0])
+    assert 0 < sd < 0.05
+    assert abs(fitted - 1) < 3 * sd
+
+
+def test_scanned_points_project_along_the_surface_normal():
+    """A particle's foot on a scanned plane: straight down onto it (its place along the
+    plane kept), even from a noisy scan; none for a particle beyond the scan's reach."""
+    from scipy.spatial import cKDTree
+
+    from fitting.garments import REACH, project_onto_scan
+
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.uniform(-0.1, 0.1, (4000, 2)), np.zeros(4000)]
+    x = np.array([[0.01, 0.02, 0.004], [-0.03, 0.05, -0.002], [0.0, 0.0, 2 * REACH]])
+    feet, seen = project_onto_scan(x, cKDTree(plane), plane)
+    np.testing.assert_allclose(feet[:2], np.c_[x[:2, :2], np.zeros(2)], atol=1e-12)
+    np.testing.assert_array_equal(seen, [1.0, 1.0, 0.0])
+    np.testing.assert_array_equal(feet[2], x[2])
+    noisy = plane + rng.normal(0.0, 1e-3, plane.shape)
+    feet, _ = project_onto_scan(x[:2], cKDTree(noisy), noisy)
+    np.testing.assert_allclose(feet[:, :2], x[:2, :2], atol=5e-4)
+    assert np.all(np.abs(feet[:, 2]) < 1e-3)
+
+
+def test_garment_scene_registers_and_fits_an_unregistered_point_cloud(cotton):
+    """A scan that is a cloud of points anywhere on the drape (not one per particle, 1 mm
+    noise): registered to the garment sewn 1.5× too stiff, its points land within the
+    noise of the true surface; fitted from there, bend comes back within its standard
+    error."""
+    from fitting.garments import GarmentSetup, surface_points
+
+    truth = _StripAsGarment(cotton)
+    points = surface_points(truth.positions, truth.mesh.cloth.faces, 16 * truth.mesh.n_particles, 1e-3)
+    start = cotton.replace(bend=1.5 * cotton.bend)
+    garment = _StripAsGarment(start)
+    setup = GarmentSetup.from_sewn(garment, points)
+    faces = jnp.asarray(truth.mesh.cloth.faces)
+    off = losses.point_to_surface(setup.scan, jnp.asarray(truth.positions), faces)
+    before = losses.point_to_surface(jnp.asarray(garment.positions), jnp.asarray(truth.positions), faces)
+    rms = lambda d: float(jnp.sqrt(jnp.mean(d**2)))
+    print(f"registered {1e3 * rms(off):.3f} mm RMS from the true surface; the start {1e3 * rms(before):.3f} mm")
+    assert rms(off) < min(0.5e-3, 0.25 * rms(before))
+    assert float(jnp.min(setup.seen)) == 1.0
+    result = fitting.fit("garment", points, fabric=start, free=("bend",), garment=garment, noise=1e-3,
+                         discretisation=False)
     assert result.converged, result.message
     fitted, sd = float(result.values["bend"][0] / cotton.bend[0]), float(result.relative_stderr()["bend"][0])
     assert 0 < sd < 0.05
