@@ -6,7 +6,7 @@
     result.save("fit.h5"); result.report("fit.png")
 
 `fit` takes one measurement, `fit_joint` several of one fabric (tensile and bias-extension
-records, warp and weft strips, a Cusick drape, a registered scan of a sewn garment:
+records, warp and weft strips, a Cusick drape, a scan of a sewn garment, registered or a point cloud:
 `fit("garment", scan, garment=sewn, ...)`, see `fitting.garments`; `examples.fit_five`
 fits all five stiffnesses).
 Targets are point clouds, meshes, files, Cusick shadow contours/images

@@ -1022,7 +1022,9 @@ def fit(scene: str | Callable, target, *, fabric: Fabric, free: Sequence[str] | 
         target: an (M, 3) point cloud in m, a `trimesh.Trimesh`, a path (.ply, .obj, .stl,
             .xyz/.csv, .h5), or for Cusick a shadow contour (r(θ) radii in m, a
             `ShadowContour`, or a shadow image path with `pixel_size=` m per pixel). For
-            a garment, its registered scan: (N, 3), one point per particle.
+            a garment, its scan: registered, (N, 3), one point per particle, or a point
+            cloud of more points anywhere on its surface, registered to the garment first
+            (`registered=` True/False overrides the count, see `fitting.garments`).
         fabric: start values; parameters not in `free` stay fixed.
         free: names from `fitting.FREE`, e.g. ("bend",) or ("bend_warp", "bend_weft", "shear").
         **scene_kwargs: passed to the scene (e.g. length=, width=, direction=, seed=).

@@ -398,3 +398,23 @@ def test_garment_fit_recovers_bend_from_a_scan_of_the_sewn_skirt(cotton):
     fitted = float(result.values["bend"][0] / cotton.bend[0])
     assert abs(fitted - 1) < 0.05
     assert abs(fitted - 1) < 3 * float(result.relative_stderr()["bend"][0])
+
+
+@pytest.mark.slow
+def test_garment_fit_recovers_bend_from_an_unregistered_scan_of_the_sewn_skirt(cotton):
+    """The same from a point cloud: 20 points per particle spread over the true skirt's
+    surface, 1 mm noise, registered to the skirt sewn 3× too stiff, then fitted: bend
+    within 5 % and 3 standard errors."""
+    from clothjax import garment
+    from fitting.garments import surface_points
+
+    skirt = garment.shipped("skirt")
+    truth = garment.sew(skirt, cotton, resolution=0.02)
+    points = surface_points(truth.positions, truth.mesh.cloth.faces, 20 * truth.mesh.n_particles, 1e-3)
+    start = cotton.replace(bend=3 * cotton.bend)
+    sewn = garment.sew(skirt, start, resolution=0.02)
+    result = fitting.fit("garment", points, fabric=start, free=("bend",), garment=sewn, noise=1e-3)
+    assert result.converged, result.message
+    fitted = float(result.values["bend"][0] / cotton.bend[0])
+    assert abs(fitted - 1) < 0.05
+    assert abs(fitted - 1) < 3 * float(result.relative_stderr()["bend"][0])
