@@ -65,6 +65,10 @@ REACH = 0.02
 """A particle farther than this (m) from every scanned point is not tethered while
 registering or fitting (the part of a garment a scan did not see)."""
 
+MIN_COVERAGE = 0.1
+"""The least share of a garment's particles within `REACH` of a scanned point for a point
+cloud to be registered to it (a scan of the front alone covers about half)."""
+
 REGISTRATION_ROUNDS = 10
 """Project-and-settle rounds at most when registering a point cloud (`register`)."""
 
@@ -187,8 +191,14 @@ def register(sewn, scan, fabric: Fabric | None = None, *, tether: float = TETHER
     held = sewn.scene
     for k in range(rounds):
         feet, seen = project_onto_scan(x, tree, points)
+        if k == 0 and seen.mean() < MIN_COVERAGE:
+            raise ValueError(f"the scan lies within {100 * REACH:g} cm of only {100 * seen.mean():.1f} % of the sewn "
+                             f"garment's particles: is it in the garment's frame (z up, metres, on the same body)?")
         scene = held.tethered(feet, stiffness, seen)
         eq = settle(scene, fabric, x, max_steps=max_steps, throw=False)
+        if not np.all(np.isfinite(np.asarray(eq.positions))):
+            raise RuntimeError("registering the scan to the garment diverged (NaN positions): check the fabric's "
+                               "parameters and that the scan is of this garment")
         moved = float(np.max(np.linalg.norm(np.asarray(eq.positions) - x, axis=1)))
         x = np.asarray(eq.positions)
         if progress is not None:
@@ -221,5 +231,5 @@ def garment_drape(fabric: Fabric, setup: GarmentSetup, settled: Float[Array, "N 
                  kind="garment")
 
 
-__all__ = ["GarmentSetup", "LOOSENING", "MAX_STEPS", "NEIGHBOURS", "REACH", "REGISTRATION_ROUNDS",
+__all__ = ["GarmentSetup", "LOOSENING", "MAX_STEPS", "MIN_COVERAGE", "NEIGHBOURS", "REACH", "REGISTRATION_ROUNDS",
            "REGISTRATION_TOLERANCE", "TETHER", "garment_drape", "project_onto_scan", "register", "surface_points"]

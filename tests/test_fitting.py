@@ -377,6 +377,8 @@ def test_garment_scene_registers_and_fits_an_unregistered_point_cloud(cotton):
     fitted, sd = float(result.values["bend"][0] / cotton.bend[0]), float(result.relative_stderr()["bend"][0])
     assert 0 < sd < 0.05
     assert abs(fitted - 1) < 3 * sd
+    with pytest.raises(ValueError, match=r"within 2 cm of only 0.0 % of the sewn garment's particles: is it in"):
+        GarmentSetup.from_sewn(garment, points + [0.0, 0.0, 1.0])
 
 
 @pytest.mark.slow
