@@ -368,7 +368,6 @@ def test_garment_scene_registers_and_fits_an_unregistered_point_cloud(cotton):
     off = losses.point_to_surface(setup.scan, jnp.asarray(truth.positions), faces)
     before = losses.point_to_surface(jnp.asarray(garment.positions), jnp.asarray(truth.positions), faces)
     rms = lambda d: float(jnp.sqrt(jnp.mean(d**2)))
-    print(f"registered {1e3 * rms(off):.3f} mm RMS from the true surface; the start {1e3 * rms(before):.3f} mm")
     assert rms(off) < min(0.5e-3, 0.25 * rms(before))
     assert float(jnp.min(setup.seen)) == 1.0
     result = fitting.fit("garment", points, fabric=start, free=("bend",), garment=garment, noise=1e-3,
