@@ -43,7 +43,7 @@ SCENES = ("cantilever", "cusick", "tensile", "bias", "kes", "garment")
 """The built-in scenes. "kes" simulates nothing: the Kawabata instruments measure the
 fabric's stiffness itself, and a `KES` reading is compared with the fabric's values.
 "garment" is a sewn garment (`garment=` a `clothjax.garment.SewnGarment`) against its
-registered scan (`fitting.garments`)."""
+scan, registered or a point cloud (`fitting.garments`)."""
 
 PULL_SCENES = ("tensile", "bias")
 """The scenes that pull a specimen between two clamps (`lab.tensile`, `lab.bias_extension`)."""
