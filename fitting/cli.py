@@ -254,18 +254,17 @@ def _garment_request(args) -> tuple[list, object]:
     fabric = fabric_from_args(args)
     # the mesh `sew` will make (in a second, before minutes of sewing; `GarmentSetup` checks the sewn one)
     n = garment.mesh_pattern(pattern, options["resolution"]).n_particles
-    registered = len(target.points) == n
     if len(target.points) < n:
         raise UsageError(f"the scan {args.target} has {len(target.points)} points; the {pattern.name} at "
                          f"{100 * options['resolution']:g} cm has {n} particles: a garment scan is either "
                          "registered to that mesh (one point per particle, in its order, as `clothjax garment` "
                          "writes it) or a point cloud of at least as many points, which the fit registers")
     sewn = sew_from_args(args, pattern, fabric, options)
-    if not registered:
+    if len(target.points) > n:  # `GarmentSetup.from_sewn` registers it, as it tells by the count
         print(f"the scan's {len(target.points)} points are not one per particle of the {pattern.name} at "
               f"{100 * options['resolution']:g} cm ({n}): registering them to the sewn garment",
               file=sys.stderr, flush=True)
-    return [("garment", target, {"garment": sewn, "noise": args.noise, "registered": registered})], fabric
+    return [("garment", target, {"garment": sewn, "noise": args.noise})], fabric
 
 
 def _lab_numbers(args):

@@ -195,12 +195,12 @@ def register(sewn, scan, fabric: Fabric | None = None, *, tether: float = TETHER
             raise ValueError(f"the scan lies within {100 * REACH:g} cm of only {100 * seen.mean():.1f} % of the sewn "
                              f"garment's particles: is it in the garment's frame (z up, metres, on the same body)?")
         scene = held.tethered(feet, stiffness, seen)
-        eq = settle(scene, fabric, x, max_steps=max_steps, throw=False)
-        if not np.all(np.isfinite(np.asarray(eq.positions))):
+        settled = np.asarray(settle(scene, fabric, x, max_steps=max_steps, throw=False).positions)
+        if not np.all(np.isfinite(settled)):
             raise RuntimeError("registering the scan to the garment diverged (NaN positions): check the fabric's "
                                "parameters and that the scan is of this garment")
-        moved = float(np.max(np.linalg.norm(np.asarray(eq.positions) - x, axis=1)))
-        x = np.asarray(eq.positions)
+        moved = float(np.max(np.linalg.norm(settled - x, axis=1)))
+        x = settled
         if progress is not None:
             progress(k + 1, moved)
         if moved <= tolerance:
