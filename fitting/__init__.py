@@ -13,7 +13,9 @@ Targets are point clouds, meshes, files, Cusick shadow contours/images
 (`fitting.load_target`), and force–extension records or shear angles (`ForceExtension`,
 `ShearAngles`, `read_readings`), and the numbers labs report: bending lengths, KES-F
 readings and the Cusick drape coefficient (`BendingLength`, `KES`, `DrapeCoefficient`).
-Gradients come from `jax.grad` through `clothjax.settle`; the optimiser is `jax.scipy.optimize.minimize` (BFGS) in log-parameters.
+Gradients come from `jax.grad` through `clothjax.settle`; the optimiser is `jax.scipy.optimize.minimize` (BFGS) in log-parameters,
+except for garment scenes, whose loss jumps between fold patterns: they are minimised by a gradient-only BFGS
+(`calibrate._gradient_only`).
 """
 
 from .examples import example_fabric, example_measurements

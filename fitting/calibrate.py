@@ -29,6 +29,7 @@ import os
 import threading
 import time
 import warnings
+from typing import NamedTuple
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -140,6 +141,11 @@ class Problem(eqx.Module):
     def size(self) -> int:
         return self.params.size
 
+    @property
+    def piecewise(self) -> bool:
+        """Whether any term's loss jumps between fold patterns (`Term.piecewise`)."""
+        return any(t.piecewise for t in self.terms)
+
     def term_rows(self) -> list[slice]:
         """Where each term's residuals sit in `residuals` (M,)."""
         ends = np.cumsum([t.size for t in self.terms])
@@ -250,6 +256,15 @@ def _follow(problem: Problem, shapes) -> Problem:
     return eqx.tree_at(lambda p: p.terms, problem, terms)
 
 
+def _on_its_folds(problem: Problem, shapes) -> Problem:
+    """The problem with its garment drapes continuing from `shapes` (each term's settled
+    shape (N_t, 3) at a nearby fabric), so that they stay on its fold pattern
+    (`garments.garment_drape`'s `start`)."""
+    terms = tuple(eqx.tree_at(lambda t: t.start, t, jnp.asarray(s), is_leaf=lambda v: v is None) if t.piecewise
+                  else t for t, s in zip(problem.terms, shapes))
+    return eqx.tree_at(lambda p: p.terms, problem, terms)
+
+
 SCALE_STEP = 0.01
 """Step in log-parameters of the finite differences that estimate the variable scaling."""
 
@@ -357,6 +372,130 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
         _EVALUATORS.discard(token)
     res = res._replace(x=res.x[:p], jac=res.jac[:p], hess_inv=res.hess_inv[:p, :p])
     return res, current[0]
+
+
+class GradientOnlyResult(NamedTuple):
+    """The end of `_gradient_only`, with the fields of `jax.scipy.optimize.OptimizeResults`
+    that a fit reads (status 0: converged, 1: maxiter, 2: the start did not settle), and
+    `jump`: whether it ended where the loss's gradient changes sign across a jump."""
+
+    x: np.ndarray
+    fun: float
+    jac: np.ndarray
+    hess_inv: np.ndarray
+    status: int
+    nit: int
+    nfev: int
+    jump: bool
+
+
+SLOPE_TOLERANCE = 0.9
+"""A gradient-only line search accepts a step where the directional derivative has fallen to
+this fraction of its size at the start (Wolfe's curvature condition, as BFGS's own)."""
+
+LINE_SEARCH_EVALUATIONS = 12
+"""Evaluations at most in one gradient-only line search."""
+
+
+def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float, on_evaluation: Callable):
+    """Quasi-Newton (BFGS) minimisation of a loss with jumps, on its gradient alone.
+
+    A sewn garment's loss is a patchwork: the drape settled from the scan comes to rest in
+    one of several fold patterns, which one changing with the fabric at points a few % of
+    bend apart, and the loss jumps there by ~1 % (0.005–0.015 on the 2 cm skirt's point
+    cloud) while its gradient hardly changes (measured across patterns at one bend: 0.023
+    and 0.050, then 0.17 and 0.18, in ½ mean r² per unit log-bend). BFGS's line search
+    compares loss values: it settles on the lowest patch's edge, whatever the gradient says
+    there, and fails there again and again (the skirt's fit: 4 % off after 13 evaluations,
+    then 90 more at the same edge without ending). Here (after Wilke, Kok, Snyman and
+    Groenwold, "Gradient-only approaches to avoid spurious local minima in unconstrained
+    optimization", Optim. Eng. 14, 2013) the line search looks only for where the
+    directional derivative changes sign (it expands the step while it is negative and
+    brackets it by regula falsi and bisection), so the fit ends where the gradient vanishes
+    or changes sign: at a jump of the gradient itself, when the bracket round that sign
+    change along the search direction is narrower than `xtol` and the gradient's component
+    along the jump (normal to the gradient's change across it) is below `gtol` (`jump`).
+
+    Variables y are the problem's (`Problem.bounded`); gtol, xtol in them. Returns a
+    `GradientOnlyResult`."""
+    p = problem.size
+    nfev = 0
+
+    def evaluate(y):
+        nonlocal nfev
+        nfev += 1
+        _, value, grad, _ = problem.evaluate(problem.bounded(jnp.asarray(y)))
+        on_evaluation(y, value)
+        if not value < 1e12:
+            return None, None
+        return value, np.asarray(grad) * problem.bounded_slope(y)
+
+    y = np.asarray(y0, dtype=float)
+    f, g = evaluate(y)
+    H = np.eye(p)
+    if f is None:
+        return GradientOnlyResult(y, np.inf, np.zeros(p), H, 2, 0, nfev, False)
+    status, jump, nit = 1, False, 0
+    while nit < maxiter:
+        if np.max(np.abs(g)) <= gtol:
+            status = 0
+            break
+        nit += 1
+        d = -H @ g
+        if g @ d >= 0:  # not a descent direction: the estimate is spoilt, start it afresh
+            H, d = np.eye(p), -g
+        slope0 = float(g @ d)
+        lo, hi = (0.0, f, g, slope0), None  # (step, loss, gradient, directional derivative)
+        step, accepted, bracketed, width = 1.0, None, False, np.inf
+        for _ in range(LINE_SEARCH_EVALUATIONS):
+            f_a, g_a = evaluate(y + step * d)
+            if f_a is None:  # did not settle: a failed trial, come back towards lo
+                hi_step = step if hi is None else min(step, hi[0])
+                step = lo[0] + 0.5 * (hi_step - lo[0])
+                continue
+            trial = (step, f_a, g_a, float(g_a @ d))
+            if abs(trial[3]) <= SLOPE_TOLERANCE * abs(slope0):
+                accepted = trial
+                break
+            if trial[3] < 0:
+                lo = trial
+            else:
+                hi = trial
+            if hi is None:
+                step *= 2.0
+                continue
+            span = hi[0] - lo[0]
+            if span * np.linalg.norm(d) <= xtol:
+                bracketed = True
+                break
+            # regula falsi on the directional derivative, bisection when it stalls
+            t = lo[3] / (lo[3] - hi[3])
+            step = lo[0] + span * (float(np.clip(t, 0.1, 0.9)) if span < 0.5 * width else 0.5)
+            width = span
+        if accepted is None:
+            # the sign change is bracketed to xtol (or the search ran out): take the side
+            # with the smaller directional derivative, which is not the start
+            candidates = [c for c in (lo, hi) if c is not None and c[0] > 0]
+            if not candidates:
+                break  # nothing settled along d
+            accepted = min(candidates, key=lambda c: abs(c[3]))
+        s = accepted[0] * d
+        g_new = accepted[2]
+        curvature = float(s @ (g_new - g))
+        if curvature > 0:
+            rho = 1.0 / curvature
+            V = np.eye(p) - rho * np.outer(s, g_new - g)
+            H = V @ H @ V.T + rho * np.outer(s, s)
+        y, f, g = y + s, accepted[1], g_new
+        if bracketed:
+            # the sign change is pinned to xtol along d: the end, if the gradient is all
+            # across the jump (along its own change there; always so with one parameter)
+            n = hi[2] - lo[2]
+            along = g - (g @ n) / max(n @ n, 1e-300) * n
+            if np.max(np.abs(along)) <= gtol:
+                status, jump = 0, True
+                break
+    return GradientOnlyResult(y, float(f), g, H, status, nit, nfev, jump)
 
 
 def _padded(v) -> np.ndarray:
@@ -518,20 +657,29 @@ def _predicted_decrease(res) -> float:
 
 
 def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: int = FOLD_REPEATS,
-                 discretisation: bool = True):
+                 discretisation: bool = True, shapes=None):
     """Covariance of x: Gauss–Newton from central differences of the residuals, each term
     weighted by its own residual variance (a measurement that fits worse than its stated
     noise counts for less), plus the scatter that other fold patterns of the Cusick terms
     would cause (`_fold_covariance`), plus the square of the estimated discretisation error
     (`_discretisation_error`, a systematic error taken as one standard deviation). Returns
-    (cov, stderr of x, discretisation error of x, drapes simulated)."""
+    (cov, stderr of x, discretisation error of x, drapes simulated).
+
+    `shapes`: each term's settled shape at x, which garment drapes continue from for the
+    differences (`_on_its_folds`; solved here if not given): settled from the scan, one
+    side of a difference could land on another fold pattern, and its jump in the
+    residuals would pass for a steep response and shrink the standard error."""
     P = problem.size
     steps = np.eye(P) * FD_STEP
     xs = np.concatenate([x + steps, x - steps])
+    local = problem
+    if problem.piecewise:
+        shapes = [d.positions for d in problem.drapes(jnp.asarray(x))] if shapes is None else shapes
+        local = _on_its_folds(problem, shapes)
     # by the fit's own compiled functions, `problem.threads` points at once, each point's
     # terms one after another (a vmapped batch would be a new compile, and no faster: the
     # factorisations run one after the other)
-    evaluations = each(problem.with_threads(1).evaluate, xs, problem.threads)
+    evaluations = each(local.with_threads(1).evaluate, xs, problem.threads)
     rs = np.stack([e[0] for e in evaluations])
     J = (rs[:P] - rs[P:]).T / (2 * FD_STEP)  # (M, P)
     # the Hessian of ½ Σ r² from differences of its exact gradient: smooth even where the
@@ -866,6 +1014,9 @@ def fit_joint(
     negligible = 0.005 / problem.n_residuals
     if gtol is None:
         gtol = float(np.sqrt(2 * negligible))  # |g| in the scaled variables, curvature ≈ 1
+    # a tenth of a standard error: with the curvature about one, χ² = 2 M L rises by one
+    # at a distance 1 / √M
+    xtol = 0.1 / np.sqrt(problem.n_residuals)
     recorder = _Recorder(problem, progress, checkpoint, should_stop, history)
     best, nfev, message = None, 0, ""
 
@@ -877,6 +1028,11 @@ def fit_joint(
         nonlocal nfev
         out = None
         recorder.run_best = (np.inf, None)  # losses are comparable within one problem only
+        if problem.piecewise:
+            recorder.problem = problem
+            res = _gradient_only(problem, problem.unbounded(x_start), maxiter, gtol, xtol, recorder)
+            nfev += res.nfev
+            return res, problem
         for attempt in range(1 + RESTARTS):
             if attempt:
                 problem = problem.around(x_start, RESTART_RADIUS)
@@ -940,7 +1096,8 @@ def fit_joint(
         nothing = (np.full((problem.size,) * 2, np.nan), np.full(problem.size, np.nan),
                    np.full(problem.size, np.nan), 0)
         ahead.wait()
-        return x, r, drapes, settled, (_uncertainty(problem, x, r, fold_repeats, discretisation)
+        return x, r, drapes, settled, (_uncertainty(problem, x, r, fold_repeats, discretisation,
+                                                    [d.positions for d in drapes])
                                        if settled and uncertainty else nothing)
 
     best, problem = best
@@ -966,8 +1123,12 @@ def fit_joint(
     converged = settled and (status == 0 or _predicted_decrease(best) <= negligible)
     if not settled:
         message = "a fitted drape did not settle (equilibrium solve failed at the optimum)"
+    elif converged and getattr(best, "jump", False):
+        message = (f"converged in {int(best.nit)} gradient-only BFGS iterations where the loss's gradient changes "
+                   f"sign across a jump (the drape changes fold pattern there; |grad| {grad_inf:.1e})")
     elif converged:
-        message = f"converged in {int(best.nit)} BFGS iterations (|grad| {grad_inf:.1e})"
+        kind = "gradient-only BFGS" if isinstance(best, GradientOnlyResult) else "BFGS"
+        message = f"converged in {int(best.nit)} {kind} iterations (|grad| {grad_inf:.1e})"
     else:
         why = {1: "reached maxiter", 2: "NaN or inf in the loss"}.get(status, "line search failed")
         message = f"did not converge: {why} after {int(best.nit)} iterations (|grad| {grad_inf:.1e})"

@@ -209,15 +209,24 @@ def register(sewn, scan, fabric: Fabric | None = None, *, tether: float = TETHER
 
 
 def garment_drape(fabric: Fabric, setup: GarmentSetup, settled: Float[Array, "N 3"] | None = None, *,
-                  tether: float = TETHER, max_steps: int = MAX_STEPS) -> Drape:
+                  start: Float[Array, "N 3"] | None = None, tether: float = TETHER,
+                  max_steps: int = MAX_STEPS) -> Drape:
     """The garment's drape in `fabric`, held to its scan by tethers of `tether` N/m³ (see
     the module's text), from the scan through the `LOOSENING` settles.
 
     `settled`: that drape's equilibrium, found earlier: only differentiated there
-    (`settle`'s max_steps=0). Does not raise: `converged` says whether every settle did."""
+    (`settle`'s max_steps=0). `start`: instead of the scan, continue from this drape
+    (N, 3), m, settled at a nearby fabric: one settle at the last tethers, which stays on
+    that drape's fold pattern (the finite differences of a fit's uncertainty; from the
+    scan, a step of 0.1 % in bend can land on another pattern). Does not raise:
+    `converged` says whether every settle did."""
     held = setup.scene.tethered(setup.scan, tether, setup.seen)
     if settled is not None:
         eq = settle(held, fabric, settled, max_steps=0, throw=False)
+        converged = eq.converged
+    elif start is not None:
+        scene = eqx.tree_at(lambda s: s.tethers.stiffness, held, jnp.asarray(LOOSENING[-1] * tether, dtype=float))
+        eq = settle(scene, fabric, jnp.asarray(start), max_steps=max_steps, throw=False)
         converged = eq.converged
     else:
         x, converged = setup.scan, jnp.asarray(True)

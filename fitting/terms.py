@@ -107,7 +107,7 @@ def run_scene(scene: str | Callable, fabric: Fabric, kwargs: tuple, start=None, 
     if scene == "kes":
         return _fabric_only(fabric)
     if scene == "garment":
-        return garment_drape(fabric, setup, start if solved else None, **kw)
+        return garment_drape(fabric, setup, start if solved else None, start=None if solved else start, **kw)
     return scene(fabric, **kw)
 
 
@@ -162,7 +162,8 @@ class Term(eqx.Module):
             test (fold patterns differ).
         start: for Cusick, a drape whose folds every evaluation continues from, so the loss
             is smooth in the fabric (re-forming folds from scratch would jump between fold
-            patterns of the multistable specimen).
+            patterns of the multistable specimen). For a garment, normally None (settled
+            from its scan); a drape to continue from for the uncertainty's differences.
         nodes: for a Cusick shadow contour, its number of folds (−1 if not known, as for a
             scan): `refold` forms folds with this count where it can.
         setup: for a garment, the sewn garment and its scan (`GarmentSetup`), passed to the
@@ -186,6 +187,14 @@ class Term(eqx.Module):
     def unit(self) -> str:
         """The unit of the data, the noise and the residual distances."""
         return UNITS[self.kind]
+
+    @property
+    def piecewise(self) -> bool:
+        """Whether the loss jumps where the drape changes fold pattern while its gradient
+        hardly does: a garment settled from its scan (`fitting.garments`). Such fits are
+        minimised on the gradient alone (`calibrate._gradient_only`). A Cusick drape
+        continues from its folds instead, which keeps its loss smooth near them."""
+        return self.setup is not None
 
     @property
     def in_lab(self) -> bool:
@@ -217,7 +226,7 @@ class Term(eqx.Module):
         scan itself."""
         if not self.repeatable:
             return None
-        if self.start is not None:
+        if self.setup is None:
             return run_scene(self.scene, fabric, reseeded(self.kwargs, 1000 + k))
         scan = self.setup.scan
         noisy = scan + float(self.noise) * np.random.default_rng(1000 + k).normal(size=scan.shape)
@@ -234,7 +243,8 @@ class Term(eqx.Module):
         specimen size share theirs. A garment's `GarmentSetup` is data already. Other
         scenes: (self, None)."""
         if self.setup is not None:
-            return dataclasses.replace(self, setup=None), self.setup
+            # a start to continue from only matters to the solve, before the compiled evaluator
+            return dataclasses.replace(self, setup=None, start=None), self.setup
         if self.scene == "tensile":
             kw = dict(self.kwargs)
             direction = kw.pop("direction", "warp")

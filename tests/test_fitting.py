@@ -267,6 +267,62 @@ def test_cusick_stderr_includes_the_fold_pattern(cotton):
     assert sd_with[0] > sd_without[0]
 
 
+class _Patchwork:
+    """A loss in the shape of a garment's: ½ (y₀ − 1)² + (y₀ − 1)⁴ / 10 − `jumps`·⌊4y₀⌋
+    (patches a quarter wide, each lower than the one to its left) + `kink`·|y₀ − 1| (a
+    gradient that jumps at the minimum), + (y₁ + y₀/2 + 1/2)² with a second parameter;
+    the gradient is the patches' own. With jumps = 0.1 and one parameter, jax's BFGS from
+    y = 3 ends with a failed line search at 1.017 after 43 evaluations (measured)."""
+
+    n_residuals = 1
+
+    def __init__(self, jumps=0.0, kink=0.0, size=1):
+        self.jumps, self.kink, self.size, self.calls = jumps, kink, size, 0
+
+    def evaluate(self, x):
+        self.calls += 1
+        y = np.asarray(x, dtype=float)
+        u = y[0] - 1
+        value = 0.5 * u**2 + 0.1 * u**4 - self.jumps * np.floor(4 * y[0]) + self.kink * abs(u)
+        grad = np.array([u + 0.4 * u**3 + self.kink * np.sign(u)] + [0.0] * (self.size - 1))
+        if self.size == 2:
+            w = y[1] + 0.5 * y[0] + 0.5
+            value, grad = value + w**2, grad + 2 * w * np.array([0.5, 1.0])
+        return None, value, grad, ()
+
+    bounded = staticmethod(lambda y: jnp.asarray(y))
+    bounded_slope = staticmethod(lambda y: np.ones(np.size(y)))
+
+
+@pytest.mark.parametrize("jumps", [0.0, 0.1])
+def test_gradient_only_minimisation_ignores_the_jumps_of_a_patchwork_loss(jumps):
+    """Where the loss jumps between patches but its gradient does not (a garment's fold
+    patterns), the gradient-only quasi-Newton ends at the gradient's zero, in few
+    evaluations."""
+    from fitting.calibrate import _gradient_only
+
+    loss = _Patchwork(jumps)
+    res = _gradient_only(loss, np.array([3.0]), maxiter=40, gtol=1e-6, xtol=1e-6, on_evaluation=lambda y, v: None)
+    assert res.status == 0 and not res.jump
+    assert abs(res.x[0] - 1) < 1e-6
+    assert res.nfev == loss.calls <= 10
+
+
+@pytest.mark.parametrize("size", [1, 2])
+def test_gradient_only_minimisation_ends_where_the_gradient_changes_sign_across_a_jump(size):
+    """A gradient that jumps from −0.3 to +0.3 at the minimum never falls below gtol: the
+    minimisation ends there, bracketed to xtol, and says so; with a second parameter
+    coupled to the first, only once that one is settled too."""
+    from fitting.calibrate import _gradient_only
+
+    loss = _Patchwork(0.1, kink=0.3, size=size)
+    res = _gradient_only(loss, np.array([3.0, 1.0][:size]), maxiter=40, gtol=1e-4, xtol=1e-4,
+                         on_evaluation=lambda y, v: None)
+    assert res.status == 0 and res.jump
+    np.testing.assert_allclose(res.x, [1.0, -1.0][:size], atol=3e-4)
+    assert res.nfev <= (20 if size == 1 else 60)
+
+
 def test_not_converged_is_reported(cotton, strips):
     result = fitting.fit("cantilever", scan(strips["warp"]), fabric=cotton.replace(bend=cotton.bend * 3), maxiter=1)
     assert not result.converged and "did not converge" in result.message
@@ -316,12 +372,20 @@ def test_garment_scene_fits_a_registered_scan(cotton):
     """The garment scene on a strip: its scan (the drape at the true bend, 1 mm noise) fitted
     from 1.5× the bend recovers it within its standard error, which counts the drapes from
     the scan re-noised; from a noise-free scan at the true fabric, the tethered drape is the
-    scan itself."""
+    scan itself, and continued from there at a nearby fabric, the drape from the scan."""
     from fitting.garments import GarmentSetup, garment_drape
 
     truth = _StripAsGarment(cotton)
-    exact = garment_drape(cotton, GarmentSetup.from_sewn(truth, truth.positions))
+    setup = GarmentSetup.from_sewn(truth, truth.positions)
+    exact = garment_drape(cotton, setup)
     np.testing.assert_allclose(exact.positions, truth.positions, atol=1e-9)
+    # continued from a drape at a nearby fabric (the uncertainty's differences), the strip,
+    # which has one equilibrium, settles where it would from its scan
+    stiffer = cotton.replace(bend=1.01 * cotton.bend)
+    continued = garment_drape(stiffer, setup, start=exact.positions)
+    assert bool(continued.converged)
+    np.testing.assert_allclose(continued.positions, garment_drape(stiffer, setup).positions, atol=1e-7)
+    assert float(np.max(np.abs(continued.positions - exact.positions))) > 1e-5
     points = truth.positions + np.random.default_rng(0).normal(0.0, 1e-3, truth.positions.shape)
     start = cotton.replace(bend=1.5 * cotton.bend)
     result = fitting.fit("garment", points, fabric=start, free=("bend",), garment=_StripAsGarment(start),
