@@ -376,7 +376,8 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
 
 class GradientOnlyResult(NamedTuple):
     """The end of `_gradient_only`, with the fields of `jax.scipy.optimize.OptimizeResults`
-    that a fit reads (status 0: converged, 1: maxiter, 2: the start did not settle), and
+    that a fit reads (status 0: converged, 1: maxiter, 2: the start did not settle, 3: the
+    line search found nothing lower), and
     `jump`: whether it ended where the loss's gradient changes sign across a jump."""
 
     x: np.ndarray
@@ -392,6 +393,11 @@ class GradientOnlyResult(NamedTuple):
 SLOPE_TOLERANCE = 0.9
 """A gradient-only line search accepts a step where the directional derivative has fallen to
 this fraction of its size at the start (Wolfe's curvature condition, as BFGS's own)."""
+
+JUMP_ALLOWANCE = 0.05
+"""How far (relative) the loss may rise along a gradient-only line search: jumps between a
+garment's fold patterns were measured at up to 1.3 % of the loss (0.5425 to 0.5494 on the
+2 cm skirt's point cloud); a search that sees more has gone past the minimum."""
 
 LINE_SEARCH_EVALUATIONS = 12
 """Evaluations at most in one gradient-only line search."""
@@ -415,6 +421,11 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
     or changes sign: at a jump of the gradient itself, when the bracket round that sign
     change along the search direction is narrower than `xtol` and the gradient's component
     along the jump (normal to the gradient's change across it) is below `gtol` (`jump`).
+    Values are not ignored altogether: a trial where the loss has risen by more than
+    `JUMP_ALLOWANCE` over the lowest of its search bounds the search as a positive slope
+    would (the 3 cm skirt's first search, doubling its step while the slope stayed
+    negative, went from 1.65× to 0.033× the bend, where the loss had risen from 0.71 to 1.48
+    but was flat, and ended there).
 
     Variables y are the problem's (`Problem.bounded`); gtol, xtol in them. Returns a
     `GradientOnlyResult`."""
@@ -446,7 +457,7 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
             H, d = np.eye(p), -g
         slope0 = float(g @ d)
         lo, hi = (0.0, f, g, slope0), None  # (step, loss, gradient, directional derivative)
-        step, accepted, bracketed, width = 1.0, None, False, np.inf
+        step, accepted, bracketed, width, lowest = 1.0, None, False, np.inf, f
         for _ in range(LINE_SEARCH_EVALUATIONS):
             f_a, g_a = evaluate(y + step * d)
             if f_a is None:  # did not settle: a failed trial, come back towards lo
@@ -454,13 +465,18 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
                 step = lo[0] + 0.5 * (hi_step - lo[0])
                 continue
             trial = (step, f_a, g_a, float(g_a @ d))
-            if abs(trial[3]) <= SLOPE_TOLERANCE * abs(slope0):
+            # far past a minimum the loss can flatten out again (a garment far too soft):
+            # a gradient-only search would settle there, so a loss risen by more than
+            # patches jump bounds the search like a positive slope
+            risen = f_a > lowest + JUMP_ALLOWANCE * abs(lowest)
+            if not risen and abs(trial[3]) <= SLOPE_TOLERANCE * abs(slope0):
                 accepted = trial
                 break
-            if trial[3] < 0:
+            if trial[3] < 0 and not risen:
                 lo = trial
             else:
-                hi = trial
+                hi, hi_risen = trial, risen
+            lowest = min(lowest, f_a)
             if hi is None:
                 step *= 2.0
                 continue
@@ -468,16 +484,20 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
             if span * np.linalg.norm(d) <= xtol:
                 bracketed = True
                 break
-            # regula falsi on the directional derivative, bisection when it stalls
-            t = lo[3] / (lo[3] - hi[3])
+            # regula falsi on the directional derivative, bisection when it stalls or when
+            # the loss, not the slope, bounds the bracket
+            t = lo[3] / (lo[3] - hi[3]) if hi[3] > 0 and not hi_risen else 0.5
             step = lo[0] + span * (float(np.clip(t, 0.1, 0.9)) if span < 0.5 * width else 0.5)
             width = span
         if accepted is None:
             # the sign change is bracketed to xtol (or the search ran out): take the side
-            # with the smaller directional derivative, which is not the start
-            candidates = [c for c in (lo, hi) if c is not None and c[0] > 0]
+            # with the smaller directional derivative, which is not the start, and not one
+            # where the loss rose
+            candidates = [c for c in (lo, hi) if c is not None and c[0] > 0
+                          and c[1] <= lowest + JUMP_ALLOWANCE * abs(lowest)]
             if not candidates:
-                break  # nothing settled along d
+                status = 3  # nothing settled along d, or only higher up
+                break
             accepted = min(candidates, key=lambda c: abs(c[3]))
         s = accepted[0] * d
         g_new = accepted[2]
@@ -1124,8 +1144,9 @@ def fit_joint(
     if not settled:
         message = "a fitted drape did not settle (equilibrium solve failed at the optimum)"
     elif converged and getattr(best, "jump", False):
-        message = (f"converged in {int(best.nit)} gradient-only BFGS iterations where the loss's gradient changes "
-                   f"sign across a jump (the drape changes fold pattern there; |grad| {grad_inf:.1e})")
+        message = (f"converged in {int(best.nit)} gradient-only BFGS iterations at a jump between fold patterns "
+                   f"(across it the loss's gradient changes sign or the loss rises by more than "
+                   f"{JUMP_ALLOWANCE:.0%}; |grad| {grad_inf:.1e})")
     elif converged:
         kind = "gradient-only BFGS" if isinstance(best, GradientOnlyResult) else "BFGS"
         message = f"converged in {int(best.nit)} {kind} iterations (|grad| {grad_inf:.1e})"

@@ -268,8 +268,9 @@ def test_cusick_stderr_includes_the_fold_pattern(cotton):
 
 
 class _Patchwork:
-    """A loss in the shape of a garment's: ½ (y₀ − 1)² + (y₀ − 1)⁴ / 10 − `jumps`·⌊4y₀⌋
-    (patches a quarter wide, each lower than the one to its left) + `kink`·|y₀ − 1| (a
+    """A loss in the shape of a garment's: 5 + ½ (y₀ − 1)² + (y₀ − 1)⁴ / 10 − `jumps`·⌊4y₀⌋
+    (patches a quarter wide, each lower than the one to its left by 2 % of the loss, as a
+    garment's are by ~1 % above the noise's floor) + `kink`·|y₀ − 1| (a
     gradient that jumps at the minimum), + (y₁ + y₀/2 + 1/2)² with a second parameter;
     the gradient is the patches' own. With jumps = 0.1 and one parameter, jax's BFGS from
     y = 3 ends with a failed line search at 1.017 after 43 evaluations (measured)."""
@@ -283,7 +284,7 @@ class _Patchwork:
         self.calls += 1
         y = np.asarray(x, dtype=float)
         u = y[0] - 1
-        value = 0.5 * u**2 + 0.1 * u**4 - self.jumps * np.floor(4 * y[0]) + self.kink * abs(u)
+        value = 5.0 + 0.5 * u**2 + 0.1 * u**4 - self.jumps * np.floor(4 * y[0]) + self.kink * abs(u)
         grad = np.array([u + 0.4 * u**3 + self.kink * np.sign(u)] + [0.0] * (self.size - 1))
         if self.size == 2:
             w = y[1] + 0.5 * y[0] + 0.5
@@ -469,7 +470,9 @@ def test_garment_fit_recovers_bend_from_a_scan_of_the_sewn_skirt(cotton):
 def test_garment_fit_recovers_bend_from_an_unregistered_scan_of_the_sewn_skirt(cotton):
     """The same from a point cloud: 20 points per particle spread over the true skirt's
     surface, 1 mm noise, registered to the skirt sewn 3× too stiff, then fitted: bend
-    within 5 % and 3 standard errors."""
+    within 5 % and 3 standard errors (measured: +1.6 % ± 3.2 % in 23 evaluations, ~11 min,
+    `experiments/garment_fit.py --cloud 20`; fitted by BFGS on the loss's values instead,
+    it stuck at a jump between fold patterns at +4 % and did not end)."""
     from clothjax import garment
     from fitting.garments import surface_points
 
