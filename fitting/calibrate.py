@@ -377,8 +377,8 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
 class GradientOnlyResult(NamedTuple):
     """The end of `_gradient_only`, with the fields of `jax.scipy.optimize.OptimizeResults`
     that a fit reads (status 0: converged, 1: maxiter, 2: the start did not settle, 3: the
-    line search found nothing lower), and
-    `jump`: whether it ended where the loss's gradient changes sign across a jump."""
+    line search found nothing lower), and `jump`: whether it ended at a jump between fold
+    patterns (across which the gradient changes sign or the loss rises)."""
 
     x: np.ndarray
     fun: float

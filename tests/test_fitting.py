@@ -324,6 +324,34 @@ def test_gradient_only_minimisation_ends_where_the_gradient_changes_sign_across_
     assert res.nfev <= (20 if size == 1 else 60)
 
 
+class _FarSideFlat(_Patchwork):
+    """2 + (y − 6.5)₊ / 20 − 1.5 (1 − ((y − 4.5)/2)²)₊: a basin round 4.5, and left of it,
+    as for a garment far too soft, a loss that is higher but flat."""
+
+    def evaluate(self, x):
+        self.calls += 1
+        y = float(np.asarray(x)[0])
+        u = (y - 4.5) / 2
+        inside = abs(u) < 1
+        value = 2 + 0.05 * max(0.0, y - 6.5) - 1.5 * max(0.0, 1 - u**2)
+        grad = 0.05 * (y > 6.5) + 1.5 * u * inside
+        return None, value, np.array([grad]), ()
+
+
+def test_gradient_only_line_search_is_bounded_where_the_loss_has_risen(monkeypatch):
+    """Doubling its step from y = 11 while the slope is negative, the first search lands in
+    the basin (4.6), then beyond it (−1.8), where the loss is higher but flat: a search on
+    slopes alone ends there; bounded by the loss's rise, it finds the basin's minimum."""
+    import fitting.calibrate as calibrate
+
+    ignore = lambda y, v: None
+    res = calibrate._gradient_only(_FarSideFlat(), np.array([11.0]), 40, 1e-6, 1e-6, ignore)
+    assert res.status == 0 and abs(res.x[0] - 4.5) < 1e-4
+    monkeypatch.setattr(calibrate, "JUMP_ALLOWANCE", np.inf)
+    res = calibrate._gradient_only(_FarSideFlat(), np.array([11.0]), 40, 1e-6, 1e-6, ignore)
+    assert res.x[0] < 2.5 and res.fun == 2.0
+
+
 def test_not_converged_is_reported(cotton, strips):
     result = fitting.fit("cantilever", scan(strips["warp"]), fabric=cotton.replace(bend=cotton.bend * 3), maxiter=1)
     assert not result.converged and "did not converge" in result.message
