@@ -477,8 +477,8 @@ def test_garment_scene_registers_and_fits_an_unregistered_point_cloud(cotton):
 def test_garment_fit_recovers_bend_from_a_scan_of_the_sewn_skirt(cotton):
     """Issue 15's garment fit: the skirt sewn in cotton at 2 cm, scanned with 1 mm noise on
     every particle; sewn again 3× too stiff (another fold pattern, 5 mm RMS away), the fit
-    from there recovers bend within 5 % (measured: +3.9 %, the worst of three scans,
-    `experiments/garment_fit.py`, ± 2.1 %): its standard error counts the drift of the folds."""
+    from there recovers bend within 5 % (measured: +3.9 % ± 2.0 %, the worst of three scans,
+    `experiments/garment_fit.py`): its standard error counts the drift of the folds."""
     from clothjax import garment
 
     skirt = garment.shipped("skirt")
@@ -498,7 +498,7 @@ def test_garment_fit_recovers_bend_from_a_scan_of_the_sewn_skirt(cotton):
 def test_garment_fit_recovers_bend_from_an_unregistered_scan_of_the_sewn_skirt(cotton):
     """The same from a point cloud: 20 points per particle spread over the true skirt's
     surface, 1 mm noise, registered to the skirt sewn 3× too stiff, then fitted: bend
-    within 5 % and 3 standard errors (measured: +1.6 % ± 3.2 % in 23 evaluations, ~11 min,
+    within 5 % and 3 standard errors (measured: +1.8 % ± 3.4 % in 25 evaluations, ~12 min,
     `experiments/garment_fit.py --cloud 20`; fitted by BFGS on the loss's values instead,
     it stuck at a jump between fold patterns at +4 % and did not end)."""
     from clothjax import garment
