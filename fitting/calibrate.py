@@ -377,8 +377,9 @@ def _bfgs(problem: Problem, y0, maxiter: int, gtol: float, on_evaluation: Callab
 class GradientOnlyResult(NamedTuple):
     """The end of `_gradient_only`, with the fields of `jax.scipy.optimize.OptimizeResults`
     that a fit reads (status 0: converged, 1: maxiter, 2: the start did not settle, 3: the
-    line search found nothing lower), and `jump`: whether it ended at a jump between fold
-    patterns (across which the gradient changes sign or the loss rises)."""
+    line search found nothing lower, 4: stopped by a jump up in the loss where its gradient
+    still descends), and `jump`: whether it converged at a jump between fold patterns
+    (across which the gradient changes sign)."""
 
     x: np.ndarray
     fun: float
@@ -425,7 +426,8 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
     `JUMP_ALLOWANCE` over the lowest of its search bounds the search as a positive slope
     would (the 3 cm skirt's first search, doubling its step while the slope stayed
     negative, went from 1.65× to 0.033× the bend, where the loss had risen from 0.71 to 1.48
-    but was flat, and ended there).
+    but was flat, and ended there). A bracket that such a rise alone pins to `xtol`, the
+    slope negative on both sides, is a failure (status 4), not a minimum.
 
     Variables y are the problem's (`Problem.bounded`); gtol, xtol in them. Returns a
     `GradientOnlyResult`."""
@@ -496,7 +498,9 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
             candidates = [c for c in (lo, hi) if c is not None and c[0] > 0
                           and c[1] <= lowest + JUMP_ALLOWANCE * abs(lowest)]
             if not candidates:
-                status = 3  # nothing settled along d, or only higher up
+                # nothing settled along d, or only higher up: where the loss rose with the
+                # slope still negative, the jump of status 4 (below) met at the start
+                status = 4 if hi is not None and hi_risen and hi[3] <= 0 else 3
                 break
             accepted = min(candidates, key=lambda c: abs(c[3]))
         s = accepted[0] * d
@@ -507,6 +511,13 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
             V = np.eye(p) - rho * np.outer(s, g_new - g)
             H = V @ H @ V.T + rho * np.outer(s, s)
         y, f, g = y + s, accepted[1], g_new
+        if bracketed and hi[3] <= 0:
+            # pinned to xtol by the loss's rise alone, the slope still negative beyond: a
+            # jump up to a much worse fold pattern that the gradient says to cross, not a
+            # minimum (the 5 cm skirt's cloud, at its 3x start: the loss from 3.07 to 4.95
+            # 0.1 % of bend away, the gradient leading away from the true bend)
+            status = 4
+            break
         if bracketed:
             # the sign change is pinned to xtol along d: the end, if the gradient is all
             # across the jump (along its own change there; always so with one parameter)
@@ -1145,14 +1156,17 @@ def fit_joint(
         message = "a fitted drape did not settle (equilibrium solve failed at the optimum)"
     elif converged and getattr(best, "jump", False):
         message = (f"converged in {int(best.nit)} gradient-only BFGS iterations at a jump between fold patterns "
-                   f"(across it the loss's gradient changes sign or the loss rises by more than "
-                   f"{JUMP_ALLOWANCE:.0%}; |grad| {grad_inf:.1e})")
+                   f"(the loss's gradient changes sign across it; |grad| {grad_inf:.1e})")
     elif converged:
         kind = "gradient-only BFGS" if isinstance(best, GradientOnlyResult) else "BFGS"
         message = f"converged in {int(best.nit)} {kind} iterations (|grad| {grad_inf:.1e})"
     else:
-        why = {1: "reached maxiter", 2: "NaN or inf in the loss"}.get(status, "line search failed")
+        why = {1: "reached maxiter", 2: "NaN or inf in the loss",
+               4: f"the loss jumps up by more than {JUMP_ALLOWANCE:.0%} (to another fold pattern) where its gradient "
+                  "leads on"}.get(status, "line search failed")
         message = f"did not converge: {why} after {int(best.nit)} iterations (|grad| {grad_inf:.1e})"
+        if status == 4:
+            message += ": start nearer the answer, or on a finer mesh"
 
     fitted = params.fabric(jnp.asarray(x))
     values = params.values(fitted)

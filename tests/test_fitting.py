@@ -352,6 +352,34 @@ def test_gradient_only_line_search_is_bounded_where_the_loss_has_risen(monkeypat
     assert res.x[0] < 2.5 and res.fun == 2.0
 
 
+class _JumpUp(_Patchwork):
+    """5 + (y − `centre`)²/2, plus 5 below y = 1 (a much worse fold pattern); the gradient
+    is the smooth part's."""
+
+    def __init__(self, centre):
+        super().__init__()
+        self.centre = centre
+
+    def evaluate(self, x):
+        self.calls += 1
+        y = float(np.asarray(x)[0])
+        return None, 5 + 0.5 * (y - self.centre) ** 2 + 5.0 * (y < 1), np.array([y - self.centre]), ()
+
+
+def test_gradient_only_minimisation_fails_at_a_jump_up_that_its_gradient_would_cross():
+    """From y = 3, with the minimum at 2 the search ends there; with it at 0, beyond the
+    jump up at 1 that the gradient would cross, it pins the jump and reports a failure
+    (status 4), not a minimum."""
+    from fitting.calibrate import _gradient_only
+
+    ignore = lambda y, v: None
+    res = _gradient_only(_JumpUp(2.0), np.array([3.0]), 40, 1e-6, 1e-6, ignore)
+    assert res.status == 0 and abs(res.x[0] - 2) < 1e-6
+    res = _gradient_only(_JumpUp(0.0), np.array([3.0]), 40, 1e-6, 1e-6, ignore)
+    assert res.status == 4 and not res.jump
+    assert 1.0 <= res.x[0] < 1.001  # stopped on the good side, next to the jump
+
+
 def test_not_converged_is_reported(cotton, strips):
     result = fitting.fit("cantilever", scan(strips["warp"]), fabric=cotton.replace(bend=cotton.bend * 3), maxiter=1)
     assert not result.converged and "did not converge" in result.message
