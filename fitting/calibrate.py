@@ -1151,7 +1151,9 @@ def fit_joint(
     # BFGS's line search fails where the loss is flat to round-off (or to the kinks of a
     # shadow outline): converged all the same if a Newton step would gain nothing that
     # matters statistically
-    converged = settled and (status == 0 or _predicted_decrease(best) <= negligible)
+    # (jax's BFGS has codes of its own above 2: the jump's code is the gradient-only one's)
+    jumped_up = isinstance(best, GradientOnlyResult) and status == 4
+    converged = settled and (status == 0 or (not jumped_up and _predicted_decrease(best) <= negligible))
     if not settled:
         message = "a fitted drape did not settle (equilibrium solve failed at the optimum)"
     elif converged and getattr(best, "jump", False):
@@ -1161,11 +1163,12 @@ def fit_joint(
         kind = "gradient-only BFGS" if isinstance(best, GradientOnlyResult) else "BFGS"
         message = f"converged in {int(best.nit)} {kind} iterations (|grad| {grad_inf:.1e})"
     else:
-        why = {1: "reached maxiter", 2: "NaN or inf in the loss",
-               4: f"the loss jumps up by more than {JUMP_ALLOWANCE:.0%} (to another fold pattern) where its gradient "
-                  "leads on"}.get(status, "line search failed")
+        why = {1: "reached maxiter", 2: "NaN or inf in the loss"}.get(status, "line search failed")
+        if jumped_up:
+            why = (f"the loss jumps up by more than {JUMP_ALLOWANCE:.0%} (to another fold pattern) where its "
+                   "gradient leads on")
         message = f"did not converge: {why} after {int(best.nit)} iterations (|grad| {grad_inf:.1e})"
-        if status == 4:
+        if jumped_up:
             message += ": start nearer the answer, or on a finer mesh"
 
     fitted = params.fabric(jnp.asarray(x))
