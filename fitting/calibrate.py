@@ -248,20 +248,14 @@ def _residuals_without_gradient(params: Parameters, term: Term, x: np.ndarray) -
     return drape, _term_residuals(params.on_axes(), shared, params.embedding() @ x, drape.positions, setup)
 
 
-def _follow(problem: Problem, shapes) -> Problem:
-    """The problem with its Cusick drapes continuing from `shapes` (the same folds, settled
-    at a nearby fabric)."""
-    terms = tuple(t if t.start is None else eqx.tree_at(lambda t: t.start, t, np.asarray(s))
+def _follow(problem: Problem, shapes, chosen: Callable[[Term], bool] | None = None) -> Problem:
+    """The problem with the drapes of the `chosen` terms (default: those continuing from a
+    start, the Cusick drapes) continuing from `shapes` (each term's settled shape (N_t, 3)
+    at a nearby fabric: the same folds). `_uncertainty` chooses the garment terms, which
+    otherwise settle from their scans (`garments.garment_drape`'s `start`)."""
+    chosen = (lambda t: t.start is not None) if chosen is None else chosen
+    terms = tuple(eqx.tree_at(lambda t: t.start, t, np.asarray(s), is_leaf=lambda v: v is None) if chosen(t) else t
                   for t, s in zip(problem.terms, shapes))
-    return eqx.tree_at(lambda p: p.terms, problem, terms)
-
-
-def _on_its_folds(problem: Problem, shapes) -> Problem:
-    """The problem with its garment drapes continuing from `shapes` (each term's settled
-    shape (N_t, 3) at a nearby fabric), so that they stay on its fold pattern
-    (`garments.garment_drape`'s `start`)."""
-    terms = tuple(eqx.tree_at(lambda t: t.start, t, jnp.asarray(s), is_leaf=lambda v: v is None) if t.piecewise
-                  else t for t, s in zip(problem.terms, shapes))
     return eqx.tree_at(lambda p: p.terms, problem, terms)
 
 
@@ -460,6 +454,10 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
         slope0 = float(g @ d)
         lo, hi = (0.0, f, g, slope0), None  # (step, loss, gradient, directional derivative)
         step, accepted, bracketed, width, lowest = 1.0, None, False, np.inf, f
+
+        def above(value):  # risen past the jumps between patches, over the search's lowest
+            return value > lowest + JUMP_ALLOWANCE * abs(lowest)
+
         for _ in range(LINE_SEARCH_EVALUATIONS):
             f_a, g_a = evaluate(y + step * d)
             if f_a is None:  # did not settle: a failed trial, come back towards lo
@@ -470,7 +468,7 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
             # far past a minimum the loss can flatten out again (a garment far too soft):
             # a gradient-only search would settle there, so a loss risen by more than
             # patches jump bounds the search like a positive slope
-            risen = f_a > lowest + JUMP_ALLOWANCE * abs(lowest)
+            risen = above(f_a)
             if not risen and abs(trial[3]) <= SLOPE_TOLERANCE * abs(slope0):
                 accepted = trial
                 break
@@ -495,8 +493,7 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
             # the sign change is bracketed to xtol (or the search ran out): take the side
             # with the smaller directional derivative, which is not the start, and not one
             # where the loss rose
-            candidates = [c for c in (lo, hi) if c is not None and c[0] > 0
-                          and c[1] <= lowest + JUMP_ALLOWANCE * abs(lowest)]
+            candidates = [c for c in (lo, hi) if c is not None and c[0] > 0 and not above(c[1])]
             if not candidates:
                 # nothing settled along d, or only higher up: where the loss rose with the
                 # slope still negative, the jump of status 4 (below) met at the start
@@ -697,7 +694,7 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: i
     (cov, stderr of x, discretisation error of x, drapes simulated).
 
     `shapes`: each term's settled shape at x, which garment drapes continue from for the
-    differences (`_on_its_folds`; solved here if not given): settled from the scan, one
+    differences (`_follow`; solved here if not given): settled from the scan, one
     side of a difference could land on another fold pattern, and its jump in the
     residuals would pass for a steep response and shrink the standard error."""
     P = problem.size
@@ -706,7 +703,7 @@ def _uncertainty(problem: Problem, x: np.ndarray, r: np.ndarray, fold_repeats: i
     local = problem
     if problem.piecewise:
         shapes = [d.positions for d in problem.drapes(jnp.asarray(x))] if shapes is None else shapes
-        local = _on_its_folds(problem, shapes)
+        local = _follow(problem, shapes, chosen=lambda t: t.piecewise)
     # by the fit's own compiled functions, `problem.threads` points at once, each point's
     # terms one after another (a vmapped batch would be a new compile, and no faster: the
     # factorisations run one after the other)

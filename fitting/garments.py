@@ -224,13 +224,11 @@ def garment_drape(fabric: Fabric, setup: GarmentSetup, settled: Float[Array, "N 
     if settled is not None:
         eq = settle(held, fabric, settled, max_steps=0, throw=False)
         converged = eq.converged
-    elif start is not None:
-        scene = eqx.tree_at(lambda s: s.tethers.stiffness, held, jnp.asarray(LOOSENING[-1] * tether, dtype=float))
-        eq = settle(scene, fabric, jnp.asarray(start), max_steps=max_steps, throw=False)
-        converged = eq.converged
     else:
-        x, converged = setup.scan, jnp.asarray(True)
-        for factor in LOOSENING:
+        # from the scan through every loosening, or from a nearby drape at the last tethers
+        x, factors = (setup.scan, LOOSENING) if start is None else (jnp.asarray(start), LOOSENING[-1:])
+        converged = jnp.asarray(True)
+        for factor in factors:
             # only the stiffness changes: every settle runs the same compiled solver
             scene = eqx.tree_at(lambda s: s.tethers.stiffness, held, jnp.asarray(factor * tether, dtype=float))
             eq = settle(scene, fabric, x, max_steps=max_steps, throw=False)
