@@ -128,12 +128,14 @@ class LRUJit:
         running it, so that compiling overlaps other work (`garment.sew` compiles the fine
         mesh's solve while it sews the coarse one). The arguments must be concrete, of the
         shapes, dtypes and static values the later call will have; that call waits for the
-        compile if it is still going. Returns the thread."""
+        compile if it is still going, and so does the end of the process. Returns the thread."""
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
         if not _concrete(dynamic):
             raise ValueError("prepare needs concrete arguments, not tracers")
         program = self._program(_structure(args, kwargs), static)
-        thread = threading.Thread(target=program.prepare, args=(dynamic,), daemon=True,
+        # not a daemon: Python waits for it at exit, since a process ending while XLA
+        # compiles in a thread aborts ("FATAL: exception not rethrown", status 134)
+        thread = threading.Thread(target=program.prepare, args=(dynamic,), daemon=False,
                                   name=f"prepare {getattr(self.fn, '__qualname__', 'program')}")
         thread.start()
         return thread

@@ -296,10 +296,16 @@ def test_sewing_refuses_a_seam_tolerance_that_is_not_a_length():
 def test_a_garment_sewn_on_a_coarse_mesh_first_settles_sewn_on_the_fine_one():
     """`sew(coarse=)`: the skirt sewn at 6 cm, carried onto the 3 cm mesh and settled there
     starts the fine solve sewn: it converges with its seams closed and nothing inside the
-    body, and the fine solve takes fewer Newton steps than sewing the 3 cm mesh from flat."""
+    body, and the fine solve takes fewer Newton steps than sewing the 3 cm mesh from flat.
+    The fine solver, compiled ahead while the coarse mesh is sewn, is the one the fine
+    solve runs (and sewing from flat runs it too): two programs in all, not three."""
+    from clothjax import solve
+
     cotton = cj.named_fabrics()["cotton"]
-    direct = G.sew(G.shipped("skirt"), cotton, resolution=0.03)
+    before = set(solve._settle._programs)
     sewn = G.sew(G.shipped("skirt"), cotton, resolution=0.03, coarse=0.06)
+    direct = G.sew(G.shipped("skirt"), cotton, resolution=0.03)
+    assert len(set(solve._settle._programs) - before) == 2
     report = sewn.report()
     assert report["converged"] and np.all(np.isfinite(sewn.positions))
     assert report["coarse_newton_steps"] > 0 and direct.report()["coarse_newton_steps"] == 0
