@@ -109,39 +109,11 @@ class LRUJit:
                         return eqx.combine(out, outputs["static"])
             return eqx.combine(program(dynamic), outputs["static"])
 
-        def prepare(dynamic):
-            with first:  # a call of this structure meanwhile waits here for the program
-                if True in ready:
-                    return
-                program = self.saved.program(self.fn, run, outputs, static, dynamic) or jitted
-                try:
-                    # compiled, not run (jax's compilation releases the interpreter to other threads)
-                    ready[True] = program.lower(dynamic).compile()
-                except Exception:
-                    pass  # the call compiles it then, and reports what went wrong
-
-        call.prepare = prepare
         return call
 
-    def prepare(self, *args, **kwargs) -> threading.Thread:
-        """Compile the program of these arguments' structure in a background thread without
-        running it, so that compiling overlaps other work (`garment.sew` compiles the fine
-        mesh's solve while it sews the coarse one). The arguments must be concrete, of the
-        shapes, dtypes and static values the later call will have; that call waits for the
-        compile if it is still going, and so does the end of the process. Returns the thread."""
+    def __call__(self, *args, **kwargs):
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
-        if not _concrete(dynamic):
-            raise ValueError("prepare needs concrete arguments, not tracers")
-        program = self._program(_structure(args, kwargs), static)
-        # not a daemon: Python waits for it at exit, since a process ending while XLA
-        # compiles in a thread aborts ("FATAL: exception not rethrown", status 134)
-        thread = threading.Thread(target=program.prepare, args=(dynamic,), daemon=False,
-                                  name=f"prepare {getattr(self.fn, '__qualname__', 'program')}")
-        thread.start()
-        return thread
-
-    def _program(self, key, static) -> Callable:
-        """The function of the dynamic arguments for structure `key`, the most recently used now."""
+        key = _structure(args, kwargs)
         with self._lock:
             program = self._programs.get(key)
             if program is None:
@@ -150,11 +122,7 @@ class LRUJit:
                     self._programs.popitem(last=False)
             else:
                 self._programs.move_to_end(key)
-        return program
-
-    def __call__(self, *args, **kwargs):
-        dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
-        return self._program(_structure(args, kwargs), static)(dynamic)
+        return program(dynamic)
 
     @property
     def n_programs(self) -> int:
@@ -310,7 +278,7 @@ class SavedPrograms:
         # its cache on commitment too, and a call whose start shape came out of another
         # program (committed) compiled the whole program again (17 s for a 2 cm skirt)
         flat = jax.jit(exported.call, in_shardings=jax.sharding.SingleDeviceSharding(jax.devices()[0]))
-        return _Loaded(flat, out_tree)
+        return lambda dynamic: jax.tree.unflatten(out_tree, flat(*jax.tree.leaves(dynamic)))
 
     def _save(self, path: Path, run: Callable, outputs: dict, in_tree, leaves):
         """Export run (traced once, here) for these leaves and write it; (exported, the
@@ -342,28 +310,6 @@ class SavedPrograms:
         except OSError:
             pass  # an unwritable cache only costs the traces it would have saved
         return exported, out_skeleton
-
-
-class _Loaded:
-    """A saved program, loaded: called with the tree of dynamic arguments, like the jitted
-    function it stands for, and lowered and compiled like one (`LRUJit.prepare`)."""
-
-    def __init__(self, flat: Callable, out_tree, compiled=None):
-        self.flat, self.out_tree, self.compiled = flat, out_tree, compiled
-
-    def __call__(self, dynamic):
-        return jax.tree.unflatten(self.out_tree, (self.compiled or self.flat)(*jax.tree.leaves(dynamic)))
-
-    def lower(self, dynamic):
-        return _Lowered(self, self.flat.lower(*jax.tree.leaves(dynamic)))
-
-
-class _Lowered:
-    def __init__(self, loaded: _Loaded, lowered):
-        self.loaded, self.lowered = loaded, lowered
-
-    def compile(self) -> _Loaded:
-        return _Loaded(self.loaded.flat, self.loaded.out_tree, self.lowered.compile())
 
 
 SAVED = SavedPrograms()

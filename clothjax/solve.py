@@ -472,20 +472,6 @@ def settle(
     return eq
 
 
-def prepare_settle(scene: Scene, fabric: Fabric, x0: Float[Array, "N 3"] | None = None, *, rtol: float = 1e-9,
-                   max_steps: int = 400, progress: bool = False, max_move: float | None = None):
-    """Compile the solver `settle` will run for these arguments, in a background thread, and
-    return at once (the thread): compiling a new mesh's solver (~10 s at 10⁴ particles)
-    then overlaps other work, such as settling a coarser mesh first. The later `settle`
-    must be called with arrays of the same shapes and dtypes and the same options
-    (`progress`: whether it is given a callback); it waits for the compile if need be.
-
-    Args: as `settle`'s, with x0 (N, 3) of the later call's shape and dtype (its values do
-    not matter)."""
-    token = np.asarray(0, np.int64) if progress else None
-    return _settle.prepare(scene, fabric, x0, rtol=rtol, max_steps=max_steps, max_move=max_move, progress=token)
-
-
 _PROGRESS = Callbacks()
 """The progress callbacks of the solves running now: the compiled solver reports to the one
 its token names."""

@@ -208,34 +208,3 @@ def test_progress_reports_come_from_one_program_for_every_callback(cotton):
     jax.block_until_ready(jax.jit(lambda f: lab.cantilever(f, length=0.05, elements=(8, 3),
                                                            progress=lambda *r: traced.append(r)).positions)(cotton))
     assert len(traced) == len(first)
-
-
-def test_a_program_prepared_ahead_is_traced_and_compiled_once_in_the_background(tmp_path, caplog):
-    """`LRUJit.prepare` (as `garment.sew` compiles the fine mesh's solve while sewing the
-    coarse one): the later calls run the program compiled in the thread, compiling nothing,
-    for a function traced by jit and for one saved between processes."""
-    import logging
-
-    from clothjax.compiled import LRUJit, SavedPrograms
-
-    traces = []
-
-    def double(x):
-        traces.append(x.shape)
-        return 2 * x
-
-    f = LRUJit(double, saved=SavedPrograms(tmp_path))  # a local function: not saved, jitted
-    saved = SavedPrograms(tmp_path)
-    g = LRUJit(jnp.cumsum, saved=saved)
-    f.prepare(np.zeros(3)).join()
-    g.prepare(np.zeros(3)).join()
-    assert traces == [(3,)] and saved.saved == 1
-    committed = jax.device_put(jnp.ones(3), jax.devices()[0])
-    with jax.log_compiles(), caplog.at_level(logging.WARNING):  # logs this thread's compiles
-        np.testing.assert_array_equal(f(np.arange(3.0)), [0, 2, 4])
-        np.testing.assert_array_equal(g(np.arange(3.0)), [0, 1, 3])
-        np.testing.assert_array_equal(g(committed), [1, 2, 3])
-    assert traces == [(3,)]
-    assert not [r for r in caplog.records if r.getMessage().startswith("Compiling")]
-    with pytest.raises(ValueError, match="concrete"):
-        jax.jit(lambda x: f.prepare(x))(np.zeros(3))

@@ -272,6 +272,27 @@ def test_shipped_garments_sew_onto_the_mannequin(name):
     assert report["largest_seam_gap_m"] <= G.SEAM_TOLERANCE
 
 
+def test_a_sewn_garments_report_is_measured_once_and_handed_out_as_copies(monkeypatch):
+    """`SewnGarment.report()` (written by `save`, printed by the command line) measures the
+    body's distance and the layer crossings once: ~2 s at 1 cm each time before."""
+    import importlib
+
+    sewing = importlib.import_module("clothjax.garment.sew")  # the module (the package exports the function)
+    mesh = G.mesh_pattern(G.shipped("skirt"), 0.05)
+    collider, skin = sewing.body_and_mesh(None, spacing=0.03)
+    sewn = G.SewnGarment("skirt", mesh, mesh.positions, cj.named_fabrics()["cotton"], collider,
+                         np.asarray(skin.vertices), np.asarray(skin.faces), 0, 0.0, False, 0.0)
+    calls = []
+    real = sewing.crossings
+    monkeypatch.setattr(sewing, "crossings", lambda *a: calls.append(1) or real(*a))
+    first = sewn.report()
+    first["layer_crossings"] = -1  # the caller's copy
+    second = sewn.report()
+    assert calls == [1] and second["layer_crossings"] >= 0
+    assert second["largest_seam_gap_m"] > 0.01  # the flat panels' seams are open
+    assert second == {**first, "layer_crossings": second["layer_crossings"]}
+
+
 def test_coarse_meshes_of_thin_panel_strips_get_exact_bending_stencils():
     """At 3 cm the dress's bodice has a strip 2.5 cm wide between its bust dart and armhole,
     where neither the one-ring nor the two-ring carries a quadratic: those particles fit
@@ -296,16 +317,10 @@ def test_sewing_refuses_a_seam_tolerance_that_is_not_a_length():
 def test_a_garment_sewn_on_a_coarse_mesh_first_settles_sewn_on_the_fine_one():
     """`sew(coarse=)`: the skirt sewn at 6 cm, carried onto the 3 cm mesh and settled there
     starts the fine solve sewn: it converges with its seams closed and nothing inside the
-    body, and the fine solve takes fewer Newton steps than sewing the 3 cm mesh from flat.
-    The fine solver, compiled ahead while the coarse mesh is sewn, is the one the fine
-    solve runs (and sewing from flat runs it too): two programs in all, not three."""
-    from clothjax import solve
-
+    body, and the fine solve takes fewer Newton steps than sewing the 3 cm mesh from flat."""
     cotton = cj.named_fabrics()["cotton"]
-    before = set(solve._settle._programs)
-    sewn = G.sew(G.shipped("skirt"), cotton, resolution=0.03, coarse=0.06)
     direct = G.sew(G.shipped("skirt"), cotton, resolution=0.03)
-    assert len(set(solve._settle._programs) - before) == 2
+    sewn = G.sew(G.shipped("skirt"), cotton, resolution=0.03, coarse=0.06)
     report = sewn.report()
     assert report["converged"] and np.all(np.isfinite(sewn.positions))
     assert report["coarse_newton_steps"] > 0 and direct.report()["coarse_newton_steps"] == 0

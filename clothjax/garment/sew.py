@@ -281,7 +281,6 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending)
     options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
                    max_move=max_move, self_collision=self_collision, friction=friction, progress=progress)
-    scene = _sewing_scene(mesh, collider, **options)
     mesh_c, x0, coarse_steps, tightened = None, None, 0, 0
     if coarse is not None and coarse >= 2.0 * resolution:
         try:
@@ -289,54 +288,30 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         except PatternError:
             pass  # a part narrower than the coarse spacing: the fine mesh is sewn from flat
     if mesh_c is not None:
-        scene_c = _sewing_scene(mesh_c, collider, **options)
-        # The fine mesh's solver compiles (~10 s at 1 cm) on the other core while the coarse
-        # garment is sewn, once the coarse one's has compiled (compiled side by side, both
-        # took longer: the shirt's sewing 5 s, against 8 s saved so; see `prepare_settle`).
-        # The fine scene's values (tightened seams, friction's anchors) are not known yet,
-        # its shapes are.
-        from ..solve import prepare_settle
-
-        ahead = dict(fabric=fabric, progress=progress is not None, max_move=max_move)
-        prepare_settle(scene_c.with_friction(scene_c.positions), x0=np.asarray(scene_c.positions),
-                       max_steps=_round(scene_c, None, max_steps), **ahead).join()
-        prepare_settle(scene.with_friction(scene.positions), x0=np.asarray(scene.positions),
-                       max_steps=_round(scene, scene.positions, max_steps), **ahead)
         # the coarse garment is sewn tight, and the fine one starts at that stiffness: it
         # starts sewn, so the stiff seams pull it nowhere
-        xc, coarse_steps, _, tightened, _ = _settle_sewn(scene_c, mesh_c, fabric, None, **options)
+        xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
         x0 = transfer(mesh_c, xc, mesh)
-    x, steps, eq, tightening, scene = _settle_sewn(scene, mesh, fabric, x0, tightened=tightened, **options)
+    x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened, **options)
     return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
                        time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps,
                        scene)
 
 
-def _sewing_scene(mesh: GarmentMesh, collider, *, seam_stiffness: float, max_move, self_collision, friction,
-                  **_) -> Scene:
-    """The scene `_settle_sewn` sews `mesh` in, before its seams are tightened (`sew`'s
-    options; the others are ignored)."""
-    layers = {} if self_collision is None else dict(
-        self_collision=self_collision, self_collision_margin=2.0 * (max_move or MAX_MOVE))
-    return garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness, friction=friction, **layers)
-
-
-def _round(scene: Scene, x0, max_steps: int) -> int:
-    """The Newton steps of each of `_settle_sewn`'s settles: `FRICTION_ROUND` for a garment
-    with friction sewn from its placement (x0 None), else `max_steps`."""
-    return FRICTION_ROUND if scene.friction is not None and x0 is None else max_steps
-
-
-def _settle_sewn(scene: Scene, mesh: GarmentMesh, fabric, x0, *, max_steps: int, max_move, progress,
-                 seam_tolerance: float, tightened: int = 0, **_):
-    """Sew `mesh` in its `_sewing_scene` from `x0` (default: its panels' placement) with
-    seams and contact already `tightened` times stiffened: one settle, then tightenings
-    (`SEAM_TOLERANCE`) up to `SEAM_ROUNDS` in all; with friction and from the placement
-    (`x0` None), each in rounds of `FRICTION_ROUND` steps.
+def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: float, max_steps: int, max_move,
+                 self_collision, friction, progress, seam_tolerance: float, tightened: int = 0):
+    """Sew `mesh` from `x0` (default: its panels' placement) with seams and contact
+    already `tightened` times stiffened: one settle, then tightenings (`SEAM_TOLERANCE`)
+    up to `SEAM_ROUNDS` in all; with friction and from the placement (`x0` None), each in
+    rounds of `FRICTION_ROUND` steps.
     Returns (positions, Newton steps, the last `Equilibrium`, tightenings done in all, the
     scene as tightened, its friction anchored where the last settle started)."""
     from ..solve import settle
+
+    layers = {} if self_collision is None else dict(
+        self_collision=self_collision, self_collision_margin=2.0 * (max_move or MAX_MOVE))
+    scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness, friction=friction, **layers)
 
     def stiffen(scene):
         # The body's contact stiffens with the seams: a tighter seam pulls the garment
@@ -358,7 +333,7 @@ def _settle_sewn(scene: Scene, mesh: GarmentMesh, fabric, x0, *, max_steps: int,
         # since the last (all of FRICTION_ROUND steps: another step limit would compile
         # the solve again); from a start already on the body (the coarse garment carried
         # over), in one settle with the friction anchored at the start.
-        limit = _round(scene, x0, max_steps)
+        limit = FRICTION_ROUND if scene.friction is not None and x0 is None else max_steps
         while True:
             scene = scene.with_friction(x)
             eq = settle(scene, fabric, x, max_steps=limit, throw=False, progress=report, max_move=max_move)
