@@ -245,9 +245,9 @@ def sew_from_args(args, pattern, fabric, options: dict):
     print(f"clothjax: sewing {pattern.name} ({len(pattern.panels)} panels, {len(pattern.stitches)} stitches) "
           f"at {100 * options['resolution']:g} cm onto {'the mannequin' if args.body is None else args.body} in "
           f"{describe(fabric)}", file=sys.stderr)
-    progress = Progress(pattern.name)
-    sewn = garment.sew(pattern, fabric, progress=progress, **options)
-    progress.done(sewn)
+    with Progress(pattern.name) as progress:
+        sewn = garment.sew(pattern, fabric, progress=progress, **options)
+        progress.done(sewn)
     return sewn
 
 
@@ -307,21 +307,32 @@ def _cmd_sweep(args):
 
 
 class Progress:
-    """Newton-step progress on stderr, at most a few lines per second."""
+    """Newton-step progress on stderr, at most a few lines per second, on one line that each
+    report overwrites. Used as a context manager, it ends that line if the solve fails, so
+    that the error is printed below it."""
 
     def __init__(self, label: str):
-        self.label, self.last, self.start = label, 0.0, time.perf_counter()
+        self.label, self.last, self.start, self.open = label, 0.0, time.perf_counter(), False
 
     def __call__(self, step, residual, energy, damping):
         now = time.perf_counter()
         if now - self.last > 0.5:
-            self.last = now
+            self.last, self.open = now, True
             print(f"\r  {self.label}: Newton step {int(step):4d}, largest force {float(residual):.2e} N",
                   end="", file=sys.stderr, flush=True)
 
     def done(self, drape):
+        self.open = False
         print(f"\r  {self.label}: {int(drape.steps)} Newton steps in {time.perf_counter() - self.start:.1f} s"
               + " " * 20, file=sys.stderr, flush=True)
+
+    def __enter__(self) -> "Progress":
+        return self
+
+    def __exit__(self, *exception) -> None:
+        if self.open:
+            self.open = False
+            print(file=sys.stderr, flush=True)
 
 
 def fabric_from_args(args):
@@ -352,26 +363,26 @@ def _extension(args, scene: str) -> float:
 def _drape(scene: str, fabric, args, label: str):
     from . import lab
 
-    progress = Progress(label)
-    irregular = getattr(args, "mesh", "structured") == "delaunay"
-    if scene == "cantilever":
-        geometry = scene_arguments(args, scene)
-        # the default grid strip is graded for this fabric's bending length along it (a
-        # strip much longer than c bends at the clamp); an even spacing asked for is kept
-        graded = not irregular and args.resolution is None
-        grading = lab.cantilever_grading(geometry["length"], float(lab.strip_bending_length(
-            fabric, geometry["direction"]))) if graded else 0.0
-        drape = lab.cantilever(fabric, **geometry, resolution=args.resolution, grading=grading,
-                               mesh="delaunay" if irregular else "grid", progress=progress)
-    elif scene in EXTENSIONS:
-        test = lab.tensile if scene == "tensile" else lab.bias_extension
-        drape = test(fabric, **scene_arguments(args, scene), extension=_extension(args, scene), resolution=args.resolution,
-                     mesh="delaunay" if irregular else "grid", progress=progress)
-    else:
-        drape = lab.cusick(fabric, args.specimen_diameter, args.support_diameter, args.resolution, args.seed,
-                           mesh="delaunay" if irregular else "polar", progress=progress)
-    drape.positions.block_until_ready()
-    progress.done(drape)
+    with Progress(label) as progress:
+        irregular = getattr(args, "mesh", "structured") == "delaunay"
+        if scene == "cantilever":
+            geometry = scene_arguments(args, scene)
+            # the default grid strip is graded for this fabric's bending length along it (a
+            # strip much longer than c bends at the clamp); an even spacing asked for is kept
+            graded = not irregular and args.resolution is None
+            grading = lab.cantilever_grading(geometry["length"], float(lab.strip_bending_length(
+                fabric, geometry["direction"]))) if graded else 0.0
+            drape = lab.cantilever(fabric, **geometry, resolution=args.resolution, grading=grading,
+                                   mesh="delaunay" if irregular else "grid", progress=progress)
+        elif scene in EXTENSIONS:
+            test = lab.tensile if scene == "tensile" else lab.bias_extension
+            drape = test(fabric, **scene_arguments(args, scene), extension=_extension(args, scene),
+                         resolution=args.resolution, mesh="delaunay" if irregular else "grid", progress=progress)
+        else:
+            drape = lab.cusick(fabric, args.specimen_diameter, args.support_diameter, args.resolution, args.seed,
+                               mesh="delaunay" if irregular else "polar", progress=progress)
+        drape.positions.block_until_ready()
+        progress.done(drape)
     return drape
 
 

@@ -59,7 +59,18 @@ def test_drape_on_an_irregular_mesh(tmp_path, capsys):
 
 
 def test_failed_solve_exit_1(tmp_path, capsys):
-    # a fabric so soft and stretchy that the Newton budget runs out is reported, not crashed on
+    # a solve whose Newton budget runs out is reported in one line, not crashed on, and
+    # leaves no files (it checked `clothjax fabrics` instead until 2026-12-25)
+    from clothjax import cli
+
+    code = cli.main(["garment", "skirt", "--resolution", "0.05", "--max-steps", "1", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 1 and list(tmp_path.iterdir()) == []
+    assert err.splitlines()[-1].startswith("clothjax: failed: the garment did not settle within 1 Newton steps")
+    assert "Traceback" not in err
+
+
+def test_fabrics_lists_the_named_fabrics(capsys):
     from clothjax import cli
 
     code = cli.main(["fabrics"])
@@ -148,3 +159,17 @@ def test_the_simulator_never_imports_fitting():
             assert not any(n.split(".")[0] == "fitting" for n in names), f"{path.name} imports fitting"
     commands = cli._parser()._subparsers._group_actions[0].choices
     assert {"drape", "fabrics", "fit", "demo"} <= set(commands)
+
+
+def test_a_failed_solve_ends_its_progress_line_before_the_error_is_printed(capsys):
+    """The progress line is overwritten in place (no newline); a solve that fails ends it, so
+    the command line's one-line error starts a line of its own."""
+    from clothjax.cli import Progress
+
+    with pytest.raises(RuntimeError), Progress("skirt") as progress:
+        progress(1, 190.0, 0.0, 1.0)
+        raise RuntimeError("the garment did not settle")
+    assert capsys.readouterr().err == "\r  skirt: Newton step    1, largest force 1.90e+02 N\n"
+    with Progress("skirt") as progress:  # nothing printed: nothing to end
+        pass
+    assert capsys.readouterr().err == ""
