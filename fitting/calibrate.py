@@ -489,15 +489,18 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
             t = lo[3] / (lo[3] - hi[3]) if hi[3] > 0 and not hi_risen else 0.5
             step = lo[0] + span * (float(np.clip(t, 0.1, 0.9)) if span < 0.5 * width else 0.5)
             width = span
+        # the bracket's far side has the slope still descending only where the loss rose
+        # there: a jump up that the gradient says to cross (status 4)
+        jumped_up = hi is not None and hi[3] <= 0
         if accepted is None:
             # the sign change is bracketed to xtol (or the search ran out): take the side
             # with the smaller directional derivative, which is not the start, and not one
             # where the loss rose
             candidates = [c for c in (lo, hi) if c is not None and c[0] > 0 and not above(c[1])]
             if not candidates:
-                # nothing settled along d, or only higher up: where the loss rose with the
-                # slope still negative, the jump of status 4 (below) met at the start
-                status = 4 if hi is not None and hi_risen and hi[3] <= 0 else 3
+                # nothing settled along d, or only higher up: the jump of status 4 (below)
+                # met at the start, or nothing lower
+                status = 4 if jumped_up else 3
                 break
             accepted = min(candidates, key=lambda c: abs(c[3]))
         s = accepted[0] * d
@@ -508,7 +511,7 @@ def _gradient_only(problem: Problem, y0, maxiter: int, gtol: float, xtol: float,
             V = np.eye(p) - rho * np.outer(s, g_new - g)
             H = V @ H @ V.T + rho * np.outer(s, s)
         y, f, g = y + s, accepted[1], g_new
-        if bracketed and hi[3] <= 0:
+        if bracketed and jumped_up:
             # pinned to xtol by the loss's rise alone, the slope still negative beyond: a
             # jump up to a much worse fold pattern that the gradient says to cross, not a
             # minimum (the 5 cm skirt's cloud, at its 3x start: the loss from 3.07 to 4.95
