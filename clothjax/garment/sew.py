@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import equinox as eqx
+import jax
 import numpy as np
 
 from ..collision import crossings
@@ -93,6 +94,12 @@ def garment_scene(mesh: GarmentMesh, *, colliders=(), held=None, positions=None,
                        gravity=gravity, solver=solver, **build)
 
 
+@jax.jit
+def _signed_distance(body, x):
+    # one program: run op by op, a sampled body's distance compiled ~50 small ones (2.4 s)
+    return body.signed_distance(x)
+
+
 def body_and_mesh(body=None, *, spacing: float = 0.01):
     """The body as a collider and as a closed mesh (for output and pictures), z up, m.
 
@@ -104,7 +111,9 @@ def body_and_mesh(body=None, *, spacing: float = 0.01):
     if body is None:
         body = Mannequin.make()
     if isinstance(body, Mannequin):
-        return body, body.to_trimesh(max(spacing, 0.015))
+        # sampled: the analytic distance's derivatives are what the solver's compile and
+        # its Hessian products spend most on (`Mannequin.to_grid`)
+        return body.to_grid(spacing), body.to_trimesh(max(spacing, 0.015))
     return body_collider(body, spacing=spacing), body
 
 
@@ -155,10 +164,7 @@ class SewnGarment:
 
     def depth_inside(self) -> np.ndarray:
         """(N,) how deep each particle is inside the body, m (0 outside)."""
-        import jax.numpy as jnp
-
-        d = np.asarray(self.body.signed_distance(jnp.asarray(self.positions)))
-        return np.maximum(-d, 0.0)
+        return np.maximum(-np.asarray(_signed_distance(self.body, self.positions)), 0.0)
 
     def report(self) -> dict:
         """The quality figures: largest seam gap (m), share of particles more than 2 mm
