@@ -373,6 +373,28 @@ def test_mannequin_has_its_measurements_and_a_clean_inside():
         G.Mannequin.make(height=172.0)
 
 
+def test_garments_are_sewn_against_the_mannequin_sampled_on_a_grid_close_to_its_formula():
+    """`body_and_mesh` hands the solver `Mannequin.to_grid`: near the skin (−5 mm … +2 cm
+    along the normals) within 0.3 mm of the analytic distance for 99 % of points, its
+    normals within 5°, and the sign right wherever the formula is more than 2 mm from 0."""
+    body = G.Mannequin.make()
+    collider, skin = G.body_and_mesh(body, spacing=0.01)
+    assert isinstance(collider, cj.GridSDF)
+    rng = np.random.default_rng(1)
+    v, n = np.asarray(skin.vertices), np.asarray(skin.vertex_normals)
+    x = jnp.asarray(v + n * rng.uniform(-0.005, 0.02, (len(v), 1)))
+    exact, grid = (jax.jit(lambda p, b=b: b.signed_distance(p))(x) for b in (body, collider))
+    error = np.abs(np.asarray(grid - exact))
+    assert np.percentile(error, 99) < 3e-4, np.percentile(error, 99)
+    assert np.all(np.sign(np.asarray(grid))[np.abs(np.asarray(exact)) > 2e-3]
+                  == np.sign(np.asarray(exact))[np.abs(np.asarray(exact)) > 2e-3])
+    normals = [jax.jit(jax.vmap(jax.grad(lambda y, b=b: b.signed_distance(y[None])[0])))(x) for b in (body, collider)]
+    cos = np.sum(np.asarray(normals[0] * normals[1]), 1) / np.prod([np.linalg.norm(np.asarray(m), axis=1) for m in normals], 0)
+    assert np.percentile(np.degrees(np.arccos(np.clip(cos, -1, 1))), 99) < 5.0
+    with pytest.raises(ValueError, match="sampling spacing"):
+        body.to_grid(0.0)
+
+
 def test_mannequins_shoulders_lie_below_garmentcodes_shoulder_seams():
     """GarmentCode places its mean body's shoulder seams at 1.39–1.42 m, 9–17 cm out from
     the midline (its jumpsuit's and shirt's). The mannequin's shoulder, seen from the front,
