@@ -255,6 +255,11 @@ class Scene(eqx.Module):
             free = free[order]
             layout = BandedLayout(n_dof=n_dof, bandwidth=bandwidth)
         else:  # CHOLMOD orders the unknowns itself; the particles keep the mesh's order
+            # each particle pair once before it becomes nine DOF pairs (elements share
+            # pairs: the 1 cm skirt's 614,682 stored entries came from 4.2 million DOF pairs, 0.6 million so)
+            lo, hi = pairs.min(1), pairs.max(1)
+            key = np.unique(lo * len(free) + hi)
+            pairs = np.stack([key // len(free), key % len(free)], 1)
             block = (3 * pairs[:, :, None] + np.arange(3))  # (P, 2, 3): DOFs of both particles
             dof_pairs = np.stack(np.broadcast_arrays(block[:, 0, :, None], block[:, 1, None, :]), -1)
             own = 3 * np.arange(len(free))[:, None, None, None] + np.stack(np.meshgrid(np.arange(3), np.arange(3),

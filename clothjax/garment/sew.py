@@ -126,7 +126,9 @@ class SewnGarment:
         mesh: the meshed pattern (particles, triangles, panels, seams).
         positions: (N, 3) the settled particles, m (z up).
         fabric: the fabric it was sewn in.
-        body: the body's collider; body_vertices (V, 3) m and body_faces (F, 3): its skin.
+        body: the body (a `Mannequin`, whose formula the report's depths are measured
+            against, or a body mesh's collider); body_vertices (V, 3) m and body_faces
+            (F, 3): its skin.
         steps, residual, converged: the solver's statistics on `mesh` (residual: largest
             force, N).
         coarse_steps: Newton steps of the coarse mesh's sewing first (`sew`'s `coarse`), or 0.
@@ -281,7 +283,10 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         raise ValueError(f"seam tolerance must be a positive length in metres, got {seam_tolerance}")
     if coarse is not None and not (np.isfinite(coarse) and coarse > 0):
         raise ValueError(f"the coarse spacing must be a positive length in metres, got {coarse}")
+    from .mannequin import Mannequin
+
     start = time.perf_counter()
+    body = Mannequin.make() if body is None else body
     pattern = arrange(pattern, body, wrap=wrap)  # the pattern itself if nothing is to arrange
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending)
@@ -299,7 +304,9 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
         x0 = transfer(mesh_c, xc, mesh)
     x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened, **options)
-    return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
+    # the report measures depths against the mannequin's formula, not the grid sewn against
+    truth = body if isinstance(body, Mannequin) else collider
+    return SewnGarment(pattern.name, mesh, x, fabric, truth, np.asarray(skin.vertices),
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
                        time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps,
                        scene)
