@@ -104,33 +104,54 @@ class SupportDisc(Collider):
         return jnp.minimum(jnp.max(q, axis=-1), 0.0) + outside - self.rim
 
 
-def _catmull_rom_weights(t: Float[Array, " M"]) -> Float[Array, "M 4"]:
-    """Weights of the four samples around a point at fraction t of its cell (C¹, interpolating)."""
+def _cubic_bspline_weights(t: Float[Array, " M"]) -> Float[Array, "M 4"]:
+    """Weights of the four coefficients around a point at fraction t of its cell (the
+    uniform cubic B-spline: C², so the distance's Hessian, which Newton's steps and the
+    implicit gradients use, has no jumps at cell faces)."""
+    s = 1.0 - t
     t2, t3 = t * t, t * t * t
-    return 0.5 * jnp.stack([-t3 + 2 * t2 - t, 3 * t3 - 5 * t2 + 2, -3 * t3 + 4 * t2 + t, t3 - t2], axis=-1)
+    return jnp.stack([s * s * s, 3 * t3 - 6 * t2 + 4, -3 * t3 + 3 * t2 + 3 * t + 1, t3], axis=-1) / 6.0
+
+
+_PAD = 4
+"""Samples `GridSDF` adds beyond each face of its grid (see its `__init__`)."""
 
 
 class GridSDF(Collider):
     """A rigid solid given by its signed distance sampled on a regular grid (a body mesh).
 
-    Between samples the distance is interpolated tricubically (Catmull–Rom: continuous
-    gradient, so the contact force has no jumps at cell faces); outside the grid it is the
-    distance at the nearest grid point plus the distance to it. Build from a closed mesh
-    with `GridSDF.from_mesh`.
+    Between samples the distance is the interpolating tricubic B-spline (it passes through
+    the samples and is C²: the contact force and its derivative have no jumps at cell
+    faces; Catmull–Rom, used before 2026-12-25, is C¹ only, and a whole garment's implicit
+    gradient in the density then disagreed with central differences by 18 % where the
+    cloth lay at the contact margin); outside the grid it is the distance at the nearest
+    grid point plus the distance to it. Build from a closed mesh with `GridSDF.from_mesh`,
+    or from samples (on the host: the spline's coefficients are found once, by
+    `scipy.ndimage.spline_filter`).
 
     Attributes:
         origin: (3,) position of sample (0, 0, 0), m.
         spacing: grid step, m.
-        values: (nx, ny, nz) signed distances, m (negative inside).
+        coefficients: (nx, ny, nz) the B-spline's coefficients, m.
     """
 
     origin: Float[Array, "3"]
     spacing: Float[Array, ""]
-    values: Float[Array, "nx ny nz"]
+    coefficients: Float[Array, "nx ny nz"]
 
     def __init__(self, origin: ArrayLike, spacing: ArrayLike, values: ArrayLike):
-        self.origin, self.spacing = _vec(origin), jnp.asarray(spacing, dtype=float)
-        self.values = jnp.asarray(values, dtype=float)
+        """values: (nx, ny, nz) signed distances at the samples, m (negative inside)."""
+        import numpy as np
+        from scipy.ndimage import spline_filter
+
+        # The spline continues past each face of the grid as its distance does, linearly
+        # (odd reflection), for PAD samples: the coefficients near a face then hardly depend on
+        # how the prefilter or the clamped gathers below end the grid (without, the
+        # distance of a sphere's mesh was off by 1.4·10⁻⁴ m near the grid's faces).
+        values = np.pad(np.asarray(values, dtype=np.float64), _PAD, mode="reflect", reflect_type="odd")
+        self.origin = _vec(origin) - _PAD * jnp.asarray(spacing, dtype=float)
+        self.spacing = jnp.asarray(spacing, dtype=float)
+        self.coefficients = jnp.asarray(spline_filter(values, order=3, mode="mirror"))
 
     @classmethod
     def from_mesh(cls, mesh, spacing: float = 0.01, padding: float = 0.05) -> "GridSDF":
@@ -150,18 +171,18 @@ class GridSDF(Collider):
         return cls(origin, spacing, values)
 
     def signed_distance(self, x):
-        shape = jnp.asarray(self.values.shape)
+        shape = jnp.asarray(self.coefficients.shape)
         g = (x - self.origin) / self.spacing
         inside = jnp.clip(g, 0.0, (shape - 1).astype(g.dtype))
         r2 = jnp.sum(((g - inside) * self.spacing) ** 2, axis=-1)
         outside = jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # no NaN gradient at 0
         cell = jnp.clip(jnp.floor(inside), 0, shape - 2).astype(jnp.int32)
         t = inside - cell
-        w = [_catmull_rom_weights(t[:, k]) for k in range(3)]  # (M, 4) each
+        w = [_cubic_bspline_weights(t[:, k]) for k in range(3)]  # (M, 4) each
         offsets = jnp.arange(-1, 3)
         idx = [jnp.clip(cell[:, k, None] + offsets, 0, shape[k] - 1) for k in range(3)]  # (M, 4) each
-        samples = self.values[idx[0][:, :, None, None], idx[1][:, None, :, None], idx[2][:, None, None, :]]
-        return jnp.einsum("mi,mj,mk,mijk->m", w[0], w[1], w[2], samples) + outside
+        c = self.coefficients[idx[0][:, :, None, None], idx[1][:, None, :, None], idx[2][:, None, None, :]]
+        return jnp.einsum("mi,mj,mk,mijk->m", w[0], w[1], w[2], c) + outside
 
 
 class Contact(eqx.Module):

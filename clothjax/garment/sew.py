@@ -104,15 +104,16 @@ def body_and_mesh(body=None, *, spacing: float = 0.01):
     """The body as a collider and as a closed mesh (for output and pictures), z up, m.
 
     `body`: None (the built-in `Mannequin` at its defaults), a `Mannequin`, or a mesh
-    (`trimesh.Trimesh` from `load_body`), whose signed distance is sampled every `spacing` m."""
+    (`trimesh.Trimesh` from `load_body`); either's signed distance is sampled every
+    `spacing` m (a `GridSDF`)."""
     from .body import body_collider
     from .mannequin import Mannequin
 
     if body is None:
         body = Mannequin.make()
     if isinstance(body, Mannequin):
-        # sampled: the analytic distance's derivatives are what the solver's compile and
-        # its Hessian products spend most on (`Mannequin.to_grid`)
+        # sampled: the analytic distance's derivatives were a third of the solver's compile
+        # (`Mannequin.to_grid`)
         return body.to_grid(spacing), body.to_trimesh(max(spacing, 0.015))
     return body_collider(body, spacing=spacing), body
 
