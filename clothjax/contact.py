@@ -130,9 +130,10 @@ class GridSDF(Collider):
     `scipy.ndimage.spline_filter`).
 
     Attributes:
-        origin: (3,) position of sample (0, 0, 0), m.
+        origin: (3,) position of coefficient (0, 0, 0), m: `_PAD` steps before the first
+            sample in each axis.
         spacing: grid step, m.
-        coefficients: (nx, ny, nz) the B-spline's coefficients, m.
+        coefficients: (nx + 2 PAD, ny + 2 PAD, nz + 2 PAD) the B-spline's coefficients, m.
     """
 
     origin: Float[Array, "3"]

@@ -255,8 +255,9 @@ class Scene(eqx.Module):
             free = free[order]
             layout = BandedLayout(n_dof=n_dof, bandwidth=bandwidth)
         else:  # CHOLMOD orders the unknowns itself; the particles keep the mesh's order
-            # each particle pair once before it becomes nine DOF pairs (elements share
-            # pairs: the 1 cm skirt's 614,682 stored entries came from 4.2 million DOF pairs, 0.6 million so)
+            # each particle pair once before it becomes nine DOF pairs: elements share pairs
+            # (the 1 cm skirt's 614,682 stored entries came from 4.2 million DOF pairs;
+            # from 0.6 million so)
             lo, hi = pairs.min(1), pairs.max(1)
             key = np.unique(lo * len(free) + hi)
             pairs = np.stack([key // len(free), key % len(free)], 1)

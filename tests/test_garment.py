@@ -373,12 +373,12 @@ def test_mannequin_has_its_measurements_and_a_clean_inside():
         G.Mannequin.make(height=172.0)
 
 
-def test_garments_are_sewn_against_the_mannequin_sampled_on_a_grid_close_to_its_formula():
-    """`body_and_mesh` hands the solver `Mannequin.to_grid`: near the skin (−5 mm … +2 cm
-    along the normals) within 0.3 mm of the analytic distance for 99 % of points, its
-    normals within 5°, and the sign right wherever the formula is more than 2 mm from 0."""
+def test_the_mannequin_sampled_on_a_grid_is_close_to_its_formula():
+    """`Mannequin.to_grid`: near the skin (−5 mm … +2 cm along the normals) within 0.3 mm of
+    the analytic distance for 99 % of points, its normals within 5°, and the sign right
+    wherever the formula is more than 2 mm from 0."""
     body = G.Mannequin.make()
-    collider, skin = G.body_and_mesh(body, spacing=0.01)
+    collider, skin = body.to_grid(0.01), body.to_trimesh(0.015)
     assert isinstance(collider, cj.GridSDF)
     rng = np.random.default_rng(1)
     v, n = np.asarray(skin.vertices), np.asarray(skin.vertex_normals)

@@ -381,19 +381,7 @@ def test_gradient_through_the_sewn_skirt_matches_finite_differences():
               "density": lambda c: fabric.replace(density=c * fabric.density)}
     exact = {"bend warp": grad.bend[0] * fabric.bend[0], "bend weft": grad.bend[1] * fabric.bend[1],
              "density": grad.density * fabric.density}  # dL/d(log parameter)
-    base = float(loss(fabric, 1500))
     for name, at in scaled.items():
-        # The step is the longest of these whose perturbed drapes stay on the base drape's
-        # fold branch: there the one-sided slopes agree to O(h). (Sewn on the sampled
-        # mannequin, ±1 % density moved this skirt onto another branch: the central
-        # difference was 7× the derivative, which ±0.1 % matched within 0.5 %.)
-        for h in (0.01, 0.003, 0.001):
-            up, down = float(loss(at(1 + h), 1500)), float(loss(at(1 - h), 1500))
-            forward, backward = (up - base) / h, (base - down) / h
-            if abs(forward - backward) <= 0.05 * abs(forward + backward):
-                break
-        else:
-            pytest.fail(f"{name}: every step moved the drape off its fold branch")
-        fd = (up - down) / (2 * h)
-        assert float(exact[name]) == pytest.approx(fd, rel=0.02), (name, h)
+        fd = (loss(at(1.01), 1500) - loss(at(0.99), 1500)) / 0.02
+        assert float(exact[name]) == pytest.approx(float(fd), rel=0.02), name
         assert float(exact[name]) != 0, name

@@ -205,12 +205,13 @@ class Mannequin(Collider):
 
     def to_grid(self, spacing: float = 0.01) -> GridSDF:
         """The body as a `GridSDF`: its distance sampled every `spacing` m, interpolated by
-        a tricubic B-spline. The collider garments are sewn against: within 0.18 mm of the
-        analytic distance near the skin (99th percentile at 1 cm; largest 1.5 mm, at the
-        creases where the torso's caps meet the legs and neck), and far quicker to compile
-        and evaluate (2026-12-25, runs alternated): the contact's Hessian–vector product on
-        7,000 particles compiles in 0.7–0.9 s against 2.2 s and runs in 1.4–2.2 ms against
-        2.4–2.6 ms; the 2 cm skirt's whole solver compiles in 5.7–7.6 s against 8.9–12.1 s."""
+        a tricubic B-spline. Within 0.18 mm of the analytic distance near the skin (99th
+        percentile at 1 cm; largest 1.5 mm, at the creases where the torso's caps meet the
+        legs and neck), and quicker to compile and evaluate (2026-12-25, runs alternated):
+        the contact's Hessian–vector product on 7,000 particles compiles in 0.7–0.9 s
+        against 2.2 s and runs in 1.4–2.2 ms against 2.4–2.6 ms; the 2 cm skirt's whole
+        solver compiles in 5.7–7.6 s against 8.9–12.1 s. Not what `sew` uses (see
+        `body_and_mesh`)."""
         origin, values = self.sampled(spacing)
         return GridSDF(origin, spacing, values)
 

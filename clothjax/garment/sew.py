@@ -104,17 +104,17 @@ def body_and_mesh(body=None, *, spacing: float = 0.01):
     """The body as a collider and as a closed mesh (for output and pictures), z up, m.
 
     `body`: None (the built-in `Mannequin` at its defaults), a `Mannequin`, or a mesh
-    (`trimesh.Trimesh` from `load_body`); either's signed distance is sampled every
-    `spacing` m (a `GridSDF`)."""
+    (`trimesh.Trimesh` from `load_body`), whose signed distance is sampled every `spacing` m."""
     from .body import body_collider
     from .mannequin import Mannequin
 
     if body is None:
         body = Mannequin.make()
     if isinstance(body, Mannequin):
-        # sampled: the analytic distance's derivatives were a third of the solver's compile
-        # (`Mannequin.to_grid`)
-        return body.to_grid(spacing), body.to_trimesh(max(spacing, 0.015))
+        # The formula, not `Mannequin.to_grid`: the grid compiles and runs quicker, but sewn
+        # on it the 3 cm skirt's garment fit from the shell found 1.66 × the bend and the
+        # 2 cm fit's error exceeded 3 σ (2026-12-25; not yet analysed)
+        return body, body.to_trimesh(max(spacing, 0.015))
     return body_collider(body, spacing=spacing), body
 
 
@@ -127,9 +127,7 @@ class SewnGarment:
         mesh: the meshed pattern (particles, triangles, panels, seams).
         positions: (N, 3) the settled particles, m (z up).
         fabric: the fabric it was sewn in.
-        body: the body (a `Mannequin`, whose formula the report's depths are measured
-            against, or a body mesh's collider); body_vertices (V, 3) m and body_faces
-            (F, 3): its skin.
+        body: the body's collider; body_vertices (V, 3) m and body_faces (F, 3): its skin.
         steps, residual, converged: the solver's statistics on `mesh` (residual: largest
             force, N).
         coarse_steps: Newton steps of the coarse mesh's sewing first (`sew`'s `coarse`), or 0.
@@ -284,10 +282,7 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         raise ValueError(f"seam tolerance must be a positive length in metres, got {seam_tolerance}")
     if coarse is not None and not (np.isfinite(coarse) and coarse > 0):
         raise ValueError(f"the coarse spacing must be a positive length in metres, got {coarse}")
-    from .mannequin import Mannequin
-
     start = time.perf_counter()
-    body = Mannequin.make() if body is None else body
     pattern = arrange(pattern, body, wrap=wrap)  # the pattern itself if nothing is to arrange
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending)
@@ -305,9 +300,7 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
         x0 = transfer(mesh_c, xc, mesh)
     x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened, **options)
-    # the report measures depths against the mannequin's formula, not the grid sewn against
-    truth = body if isinstance(body, Mannequin) else collider
-    return SewnGarment(pattern.name, mesh, x, fabric, truth, np.asarray(skin.vertices),
+    return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
                        time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps,
                        scene)
