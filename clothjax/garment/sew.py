@@ -96,7 +96,7 @@ def garment_scene(mesh: GarmentMesh, *, colliders=(), held=None, positions=None,
 
 @jax.jit
 def _signed_distance(body, x):
-    # one program: run op by op, a sampled body's distance compiled ~50 small ones (2.4 s)
+    # one program: run op by op, a distance compiles many small ones (a sampled body: ~50, 2.4 s)
     return body.signed_distance(x)
 
 
