@@ -104,6 +104,13 @@ class SupportDisc(Collider):
         return jnp.minimum(jnp.max(q, axis=-1), 0.0) + outside - self.rim
 
 
+@jax.jit
+def compiled_distance(collider: "Collider", x: Float[Array, "M 3"]) -> Float[Array, " M"]:
+    """`collider.signed_distance(x)` as one compiled program, m: run op by op, a distance
+    compiles many small programs (a sampled body's ~50, 2.4 s)."""
+    return collider.signed_distance(x)
+
+
 def _cubic_bspline_weights(t: Float[Array, " M"]) -> Float[Array, "M 4"]:
     """Weights of the four coefficients around a point at fraction t of its cell (the
     uniform cubic B-spline: C², so the distance's Hessian, which Newton's steps and the

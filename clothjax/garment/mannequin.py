@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ..contact import Collider, GridSDF
+from ..contact import Collider, GridSDF, compiled_distance
 
 # Landmark heights as fractions of the body height (adult averages, after the proportions
 # of GarmentCode's mean body: waist at 108.8 cm of 172 cm).
@@ -59,11 +59,6 @@ def _capsule(x, p, q, r0, r1):
 @jax.jit
 def _torso_and_legs(body: "Mannequin", x):
     return body._torso_and_legs(x)
-
-
-@jax.jit
-def _signed_distance(body: "Mannequin", x):
-    return body.signed_distance(x)
 
 
 class Mannequin(Collider):
@@ -199,7 +194,7 @@ class Mannequin(Collider):
         flat = grid.reshape(-1, 3)
         chunk = 1 << 18  # one compiled shape for every chunk: the last one padded
         padded = np.concatenate([flat, np.repeat(flat[-1:], -len(flat) % chunk, 0)])
-        values = np.concatenate([np.asarray(_signed_distance(self, jnp.asarray(padded[k:k + chunk])))
+        values = np.concatenate([np.asarray(compiled_distance(self, jnp.asarray(padded[k:k + chunk])))
                                  for k in range(0, len(padded), chunk)])[:len(flat)]
         return lo, values.reshape(n)
 

@@ -17,10 +17,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import equinox as eqx
-import jax
 import numpy as np
 
 from ..collision import crossings
+from ..contact import compiled_distance
 from ..elements import Springs
 from ..fabric import GRAVITY
 from ..scene import Scene
@@ -94,12 +94,6 @@ def garment_scene(mesh: GarmentMesh, *, colliders=(), held=None, positions=None,
                        gravity=gravity, solver=solver, **build)
 
 
-@jax.jit
-def _signed_distance(body, x):
-    # one program: run op by op, a distance compiles many small ones (a sampled body: ~50, 2.4 s)
-    return body.signed_distance(x)
-
-
 def body_and_mesh(body=None, *, spacing: float = 0.01):
     """The body as a collider and as a closed mesh (for output and pictures), z up, m.
 
@@ -165,7 +159,7 @@ class SewnGarment:
 
     def depth_inside(self) -> np.ndarray:
         """(N,) how deep each particle is inside the body, m (0 outside)."""
-        return np.maximum(-np.asarray(_signed_distance(self.body, self.positions)), 0.0)
+        return np.maximum(-np.asarray(compiled_distance(self.body, self.positions)), 0.0)
 
     def report(self) -> dict:
         """The quality figures: largest seam gap (m), share of particles more than 2 mm
