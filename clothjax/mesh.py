@@ -370,7 +370,7 @@ def _self_intersection(p: np.ndarray) -> tuple[int, int] | None:
 
 
 def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, grain: float = 0.0,
-                min_angle: float = 30.0, keep_outline: bool = False) -> Cloth:
+                min_angle: float = 30.0, keep_outline: bool = False, mirror: bool = False) -> Cloth:
     """A constrained quality triangulation of a flat pattern piece (Shewchuk's Triangle).
 
     Args:
@@ -390,12 +390,22 @@ def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, 
             keep them as the first particles in order (a sewing pattern's stitched edges,
             sampled to match their partners). Triangle then cannot improve triangles at
             the outline, so its points should be about `spacing` apart.
+        mirror: with `keep_outline` (and no holes, segments or points), if the outline is
+            mirror-symmetric about a line through two of its points, triangulate one half
+            and reflect it (`mirror_axis`), so the mesh is symmetric too: Triangle's own
+            mesh of a symmetric outline is not, and the difference is a small sideways
+            bias that a symmetric garment on a symmetric body turns about.
 
     Triangle is free for research and non-commercial use; commercial use needs a licence
     from its author (see the `triangle` package).
     """
     import triangle as tr
 
+    if mirror and keep_outline and not holes and not segments and points is None:
+        ring = _points(outline, "outline", closed=True)
+        axis = mirror_axis(ring)
+        if axis is not None:
+            return _mirrored(ring, axis, spacing, grain, min_angle)
     outer = _points(outline, "outline", closed=True)
     size = float(np.max(np.ptp(outer, axis=0)))
     _check_spacing(spacing, size)
@@ -458,6 +468,108 @@ def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, 
     remap = -np.ones(len(uv), np.int64)
     remap[used] = np.arange(len(used))
     return Cloth(uv[used], remap[faces], grain)
+
+
+def mirror_axis(ring: Float[np.ndarray, "M 2"], rtol: float = 1e-7) -> tuple[int, int, int] | None:
+    """How a closed polygon (M, 2) is its own mirror image, if it is, by a reflection that
+    maps point i to point (c − i) mod M and keeps two of its points, a and b, on the axis
+    (the polygon crosses its axis there and nowhere else): (c, a, b), or None.
+
+    Points match within `rtol` × the polygon's size."""
+    ring = np.asarray(ring, float)
+    m = len(ring)
+    tol = rtol * float(np.max(np.ptp(ring, axis=0)))
+    i = np.arange(m)
+    for c in range(m):
+        fixed = i[(2 * i - c) % m == 0]
+        if len(fixed) != 2:  # the axis crosses a side between two points
+            continue
+        d = ring - ring[(c - i) % m]  # along the normal of the axis, for a reflection
+        k = int(np.argmax(np.linalg.norm(d, axis=1)))
+        if np.linalg.norm(d[k]) <= tol:
+            continue
+        normal = d[k] / np.linalg.norm(d[k])
+        mid = 0.5 * (ring + ring[(c - i) % m])
+        side = (ring - mid[fixed[0]]) @ normal
+        if (np.max(np.abs(d[:, 0] * normal[1] - d[:, 1] * normal[0])) <= tol and np.max(np.abs((mid - mid[fixed[0]]) @ normal)) <= tol):
+            a, b = int(fixed[0]), int(fixed[1])
+            chain = (a + np.arange(1, (b - a) % m)) % m  # from a to b, both left out
+            if len(chain) and (np.all(side[chain] > tol) or np.all(side[chain] < -tol)):
+                return c, a, b
+    return None
+
+
+def _mirrored(ring: np.ndarray, axis: tuple[int, int, int], spacing: float, grain: float,
+              min_angle: float) -> Cloth:
+    """`triangulate` with `keep_outline` of a mirror-symmetric outline (`mirror_axis`):
+    the half from point a round to b, closed along the axis by points about `spacing`
+    apart, is triangulated and reflected. The outline's points come first, in order, then
+    the axis's, then each half's inner points."""
+    c, a, b = axis
+    m = len(ring)
+    chain = (a + np.arange((b - a) % m + 1)) % m  # a … b
+    n = segment_count(float(np.linalg.norm(ring[a] - ring[b])), spacing)
+    across = ring[b] + (ring[a] - ring[b]) * (np.arange(1, n) / n)[:, None]  # b → a, ends left out
+    half = triangulate(np.concatenate([ring[chain], across]), spacing, grain=grain, min_angle=min_angle,
+                       keep_outline=True)
+    k, inner = len(chain), half.n_particles - len(chain) - len(across)
+    # the half's particles: its outline (chain, then the axis), then its inner points
+    normal = ring[a] - ring[b]
+    normal = np.array([-normal[1], normal[0]]) / np.linalg.norm(normal)
+    uv_inner = np.asarray(half.uv)[k + len(across):]
+    reflected = uv_inner - 2.0 * ((uv_inner - ring[a]) @ normal)[:, None] * normal
+    axis_ids = m + np.arange(len(across))
+    first = m + len(across)
+    this = np.concatenate([chain, axis_ids, first + np.arange(inner)])
+    other = np.concatenate([(c - chain) % m, axis_ids, first + inner + np.arange(inner)])
+    faces = np.asarray(half.faces)
+    uv = np.concatenate([ring, across, uv_inner, reflected])
+    return Cloth(uv, np.concatenate([this[faces], other[faces][:, ::-1]]), grain)
+
+
+def congruent_mesh(cloth: Cloth, n_outline: int, outline: Float[np.ndarray, "M 2"], *,
+                   grain: float | None = None, rtol: float = 1e-7) -> Cloth | None:
+    """`cloth`, whose first `n_outline` particles are its outline in order (`triangulate`
+    with `keep_outline`), moved onto `outline` (M, 2) if that is the same shape turned,
+    shifted or mirrored, point for point (within `rtol` × its size): the new outline's
+    points first, in its order, then the old inner points carried along, with `grain`
+    (rad; default `cloth`'s); or None.
+
+    Two congruent panels (a left and a right sleeve) meshed this way are meshed alike,
+    which Triangle does not promise: its mesh of a moved outline is not the moved mesh."""
+    a, b = np.asarray(cloth.uv, float)[:n_outline], np.asarray(outline, float)
+    m = len(a)
+    if len(b) != m:
+        return None
+    tol = rtol * float(np.max(np.ptp(b, axis=0)))
+    i = np.arange(m)
+    side_a = np.linalg.norm(np.roll(a, -1, 0) - a, axis=1)  # a_j → a_j+1
+    side_b = np.linalg.norm(np.roll(b, -1, 0) - b, axis=1)
+    for sense in (1, -1):  # −1: the outline runs the other way round, so it is a mirror image
+        for c in range(m):
+            order = (c + sense * i) % m  # b_i is the image of a_order[i]
+            sides = side_a[order] if sense == 1 else side_a[(order - 1) % m]
+            if np.max(np.abs(sides - side_b)) > tol:
+                continue
+            p, q = a[order] - a[order].mean(0), b - b.mean(0)
+            u, _, vt = np.linalg.svd(p.T @ q)
+            flip = np.diag([1.0, float(sense) * np.sign(np.linalg.det(u @ vt))])
+            turn = (u @ flip @ vt).T  # the best rotation (sense 1) or reflection (−1) taking p to q
+            if np.max(np.abs(p @ turn.T - q)) > tol:
+                continue
+            ids = np.empty(cloth.n_particles, int)
+            ids[order] = i
+            ids[m:] = np.arange(m, cloth.n_particles)
+            inner = (np.asarray(cloth.uv, float)[m:] - a[order].mean(0)) @ turn.T + b.mean(0)
+            faces = ids[np.asarray(cloth.faces)]
+            return Cloth(np.concatenate([b, inner]), faces if sense == 1 else faces[:, ::-1],
+                         cloth.grain if grain is None else grain)
+    return None
+
+
+def segment_count(length: float, spacing: float) -> int:
+    """How many equal parts, at least one, split `length` m into parts at most `spacing` m."""
+    return max(1, int(math.ceil(length / spacing - 1e-9)))
 
 
 def _interior_point(polygon: np.ndarray) -> np.ndarray:

@@ -91,6 +91,78 @@ def test_triangulate_can_keep_the_outline_as_given():
     assert c.n_particles > len(ring)  # and an interior
 
 
+def _signed_areas(c):
+    a, b, d = (c.uv[c.faces[:, k]] for k in range(3))
+    e, f = b - a, d - a
+    return 0.5 * (e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0])
+
+
+@pytest.mark.parametrize("turn", [0.0, 0.6])
+def test_triangulate_meshes_a_symmetric_outline_symmetrically(turn):
+    """mirror: a mirror-symmetric outline (here about a line turned by `turn` rad) gets a mesh
+    that is its own mirror image, particle for particle and face for face, with the outline
+    kept as given and every face counter-clockwise."""
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    ring = np.stack([0.1 * np.cos(t) * (1 + 0.2 * np.cos(3 * t)), 0.07 * np.sin(t)], 1)
+    rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    ring = ring @ rot.T
+    assert mesh.mirror_axis(ring) is not None
+    c = mesh.triangulate(ring, 0.012, keep_outline=True, mirror=True)
+    np.testing.assert_array_equal(c.uv[: len(ring)], ring)
+    (loop,) = c.boundary_loops()
+    assert sorted(loop.tolist()) == list(range(len(ring)))
+    assert np.all(_signed_areas(c) > 0)
+    shoelace = 0.5 * np.sum(ring[:, 0] * np.roll(ring[:, 1], -1) - np.roll(ring[:, 0], -1) * ring[:, 1])
+    np.testing.assert_allclose(c.face_areas().sum(), shoelace, rtol=1e-12)
+    # reflect every particle about the axis (the u axis, turned): each lands on a particle
+    axis = rot[:, 0]
+    reflected = 2 * (c.uv @ axis)[:, None] * axis - c.uv
+    gap = np.linalg.norm(reflected[:, None] - c.uv[None], axis=2)
+    image = gap.argmin(1)
+    assert gap.min(1).max() < 1e-12
+    assert sorted(image.tolist()) == list(range(c.n_particles))
+    faces = {tuple(sorted(f)) for f in c.faces.tolist()}
+    assert {tuple(sorted(f)) for f in image[c.faces].tolist()} == faces
+    assert c.n_particles > len(ring) + 10  # and an interior
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_congruent_outlines_get_congruent_meshes(mirror):
+    """congruent_mesh: an outline that is a moved (or mirrored) copy of a meshed one, its
+    points renumbered from elsewhere, gets the moved mesh; a different outline gets None."""
+    t = np.linspace(0, 2 * np.pi, 30, endpoint=False)
+    ring = np.stack([0.1 * np.cos(t) + 0.02 * np.sin(2 * t), 0.06 * np.sin(t) + 0.01 * np.cos(3 * t)], 1)
+    c = mesh.triangulate(ring, 0.015, keep_outline=True, grain=0.1)
+    turn = np.array([[np.cos(1.1), -np.sin(1.1)], [np.sin(1.1), np.cos(1.1)]])
+    if mirror:
+        turn = turn @ np.diag([1.0, -1.0])
+    moved = np.roll(ring @ turn.T + [0.3, -0.2], 7, axis=0)
+    if mirror:
+        moved = moved[::-1]  # a mirror image runs the other way round: still counter-clockwise
+    copy = mesh.congruent_mesh(c, len(ring), moved, grain=0.4)
+    np.testing.assert_array_equal(copy.uv[: len(ring)], moved)
+    np.testing.assert_allclose(copy.uv[len(ring):], c.uv[len(ring):] @ turn.T + [0.3, -0.2], atol=1e-12)
+    assert np.all(copy.grain == 0.4) and np.all(_signed_areas(copy) > 0)
+    np.testing.assert_allclose(np.sort(copy.face_areas()), np.sort(c.face_areas()), rtol=1e-9)
+    bent = moved.copy()
+    bent[3] += 1e-4
+    assert mesh.congruent_mesh(c, len(ring), bent) is None
+    assert mesh.congruent_mesh(c, len(ring), moved[:-1]) is None
+
+
+def test_mirror_axis_finds_only_true_mirrors():
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    assert mesh.mirror_axis(square) is not None  # a diagonal passes through two corners
+    lopsided = np.array([[0, 0], [1, 0], [1.2, 1], [0, 1]], float)
+    assert mesh.mirror_axis(lopsided) is None
+    # symmetric, but its axes cross sides between points: no point of the outline is on them
+    rect = np.array([[0, 0], [2, 0], [2, 1], [0, 1]], float)
+    assert mesh.mirror_axis(rect) is None
+    # and the mesh then is Triangle's own
+    c = mesh.triangulate(rect * 0.1, 0.02, keep_outline=True, mirror=True)
+    np.testing.assert_allclose(c.face_areas().sum(), 0.02, rtol=1e-12)
+
+
 @pytest.mark.parametrize("outline, spacing, message", [
     ([[0, 0], [1, 1], [1, 0], [0, 1]], 0.1, "intersects itself"),
     ([[0, 0], [1, 0]], 0.1, "at least 3"),
