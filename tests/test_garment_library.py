@@ -6,6 +6,7 @@ import math
 import h5py
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import clothjax as cj
 from clothjax import garment as G
@@ -152,7 +153,7 @@ def test_garment_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match
     (["fit", "garment", "--pattern", "kilt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5"],
      "pattern must be one of skirt, shirt, dress"),
     (["fit", "garment", "--pattern", "skirt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5", "--resolution", "0.03"],
-     "the scan {d}/scan.csv has 40 points; the skirt at 3 cm has 870 particles"),
+     "the scan {d}/scan.csv has 40 points; the skirt at 3 cm has 876 particles"),
     (["fit", "garment", "--pattern", "skirt", "--target", "{d}/radii.csv", "--out", "{d}/f.h5"],
      "not to a shadow contour"),
     (["fit", "garment", "--pattern", "skirt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5", "--length", "0.1"],
@@ -223,6 +224,9 @@ def test_garment_command_sews_the_skirt(tmp_path, capsys):
         assert float(jnp.min(body.signed_distance(jnp.asarray(x)))) > -2e-3
         # the skirt hangs from the waist: its top at the mannequin's waist, the hem below the hips
         assert 1.0 < x[:, 2].max() < 1.12 and x[:, 2].min() < 0.6
+        # skirt and mannequin are symmetric left to right, and so is the sewn skirt (its panels
+        # are meshed symmetrically): without, the skirt turned about the body and hung 3.5 cm askew
+        assert cKDTree(x).query(x * [-1.0, 1.0, 1.0])[0].max() < 1e-6
     assert faces.max() < len(x)
 
 
@@ -270,6 +274,9 @@ def test_shipped_garments_sew_onto_the_mannequin(name):
     assert report["converged"] and np.all(np.isfinite(sewn.positions))
     assert report["inside_2mm_fraction"] < 1e-3
     assert report["largest_seam_gap_m"] <= G.SEAM_TOLERANCE
+    # symmetric left to right, like the pattern and the mannequin (congruent, symmetric meshes)
+    x = np.asarray(sewn.positions)
+    assert cKDTree(x).query(x * [-1.0, 1.0, 1.0])[0].max() < 1e-6
 
 
 def test_a_sewn_garments_report_is_measured_once_and_handed_out_as_copies(monkeypatch):

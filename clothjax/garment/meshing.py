@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..creases import Creases
-from ..mesh import Cloth, triangulate
+from ..mesh import Cloth, congruent_mesh, segment_count, triangulate
 from scipy.spatial.transform import Rotation
 
 from .pattern import SEAM_EASE, Pattern, PatternError, SeamSide, _cross, polygon_area
@@ -104,10 +104,6 @@ def transfer(coarse: GarmentMesh, positions: np.ndarray, fine: GarmentMesh) -> n
     return out
 
 
-def _segments(length: float, spacing: float) -> int:
-    return max(1, int(math.ceil(length / spacing - 1e-9)))
-
-
 PREFOLD_OPENING = math.radians(15.0)
 """How far short of flat a pressed fold is placed, rad: the folded layers start apart (a
 15° wedge) and the creases close them as the garment settles."""
@@ -119,7 +115,8 @@ times this, whatever the mesh."""
 
 def _uniform(lo: float, hi: float, length: float, spacing: float, inside=()) -> np.ndarray:
     """Fractions from lo (included) to hi (excluded), at most `spacing` apart over an edge of
-    `length` m, with every fraction of `inside` (strictly between lo and hi) among them."""
+    `length` m, with every fraction of `inside` (strictly between lo and hi) among them;
+    each stretch between those split into an even number of parts where it needs more than one."""
     breaks = [lo]
     for f in sorted(f for f in inside if lo + 1e-9 < f < hi - 1e-9):
         if f > breaks[-1] + 1e-9:  # a fold's end and a tack may share a point
@@ -127,7 +124,10 @@ def _uniform(lo: float, hi: float, length: float, spacing: float, inside=()) -> 
     breaks.append(hi)
     parts = []
     for a, b in zip(breaks[:-1], breaks[1:]):
-        m = _segments((b - a) * length, spacing)
+        m = segment_count((b - a) * length, spacing)
+        # even, so that a stretch's middle is a point: where a symmetric panel's outline
+        # crosses its axis there, the panel is meshed symmetrically (`triangulate`'s mirror)
+        m += m % 2 if m > 1 else 0
         parts.append(a + (b - a) * np.arange(m) / m)
     return np.concatenate(parts)
 
@@ -189,6 +189,7 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
     seams, lengths, owner = [], [], []
     hinges, hinge_angle, hinge_length, hinge_direction, hinge_grain, hinge_width = [], [], [], [], [], []
     offset = 0
+    meshed: list[tuple[np.ndarray, Cloth]] = []  # (outline, its mesh) of each piece triangulated
     for p_index, name in enumerate(names):
         panel = pattern.panels[name]
         outline, owners = [], []
@@ -226,8 +227,14 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             # A piece narrower than two spacings (a pleat's strip between its folds) gets
             # points inside it: a bending stencil needs three rows of points across.
             width = 2 * abs(polygon_area(loop)) / np.sum(np.linalg.norm(loop - np.roll(loop, -1, 0), axis=1))
-            cloth = triangulate(loop, min(spacing, width / 2), grain=panel.grain, min_angle=min_angle,
-                                keep_outline=True)
+            # a piece congruent to one already meshed (a left and a right sleeve) is meshed
+            # alike, and a symmetric piece symmetrically: a symmetric garment stays symmetric
+            cloth = next((c for c in (congruent_mesh(old, len(shape), loop, grain=panel.grain)
+                                      for shape, old in meshed) if c is not None), None)
+            if cloth is None:
+                cloth = triangulate(loop, min(spacing, width / 2), grain=panel.grain, min_angle=min_angle,
+                                    keep_outline=True, mirror=True)
+                meshed.append((loop, cloth))
             ids.append({key: offset + i for i, key in enumerate(piece)})
             local = np.concatenate([cloth.uv, np.zeros((cloth.n_particles, 1))], 1) @ rotation.T + shift
             uv.append(cloth.uv)
@@ -337,7 +344,7 @@ def _cut_along_folds(ring: np.ndarray, ends: list[tuple[int, int]], spacing: flo
     key_uv = {("o", i): ring[i] for i in range(len(ring))}
     fold_keys = []
     for k, (ip, iq) in enumerate(ends):
-        n = _segments(float(np.linalg.norm(ring[iq] - ring[ip])), spacing)
+        n = segment_count(float(np.linalg.norm(ring[iq] - ring[ip])), spacing)
         inner = [("f", k, j) for j in range(1, n)]
         for j, key in enumerate(inner, 1):
             key_uv[key] = ring[ip] + (ring[iq] - ring[ip]) * j / n
