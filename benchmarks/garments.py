@@ -60,7 +60,7 @@ def _unplaced(path: str, folder: str) -> str:
 
 def sew(name: str, pattern: str, resolution: float, self_collision: float | None = None,
         coarse: float | None = None, wrap: bool = False, friction: float | None = None,
-        seam_bending: bool = False) -> dict:
+        seam_bending: bool = False, symmetric: bool = False) -> dict:
     from clothjax.garment import Mannequin
 
     with tempfile.TemporaryDirectory() as out, tempfile.TemporaryDirectory() as source:
@@ -72,6 +72,7 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
         layers += ["--wrap"] if wrap else []
         layers += [] if friction is None else ["--friction", str(friction)]
         layers += ["--seam-bending"] if seam_bending else []
+        layers += ["--symmetric"] if symmetric else []
         # an empty compiled-program cache: the time includes every compilation
         env = {**os.environ, "CLOTHJAX_CACHE": str(Path(out) / "compiled")}
         proc = subprocess.run([sys.executable, "-m", "clothjax.cli", "garment", pattern, "--resolution",
@@ -79,6 +80,7 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
         wall = time.perf_counter() - start
         record = {"garment": name, "resolution_m": resolution, "self_collision_m": self_collision,
                   "coarse_m": coarse, "wrap": wrap, "friction": friction, "seam_bending": seam_bending,
+                  "symmetric": symmetric,
                   "wall_s": round(wall, 1), "exit": proc.returncode}
         if proc.returncode != 0:
             record["error"] = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
@@ -87,7 +89,7 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
         with h5py.File(h5) as f:
             x, seams = f["positions"][...], f["seams"][...]
             solver = {k.split("/", 1)[1]: f.attrs[k] for k in f.attrs if k.startswith("solver/")}
-        folds = _fold_angles(pattern, resolution, x)  # while the pattern's copy exists
+        folds = _fold_angles(pattern, resolution, x, symmetric)  # while the pattern's copy exists
     depth = -np.asarray(Mannequin.make().signed_distance(jnp.asarray(x)))
     gaps = np.linalg.norm(x[seams[:, 0]] - x[seams[:, 1]], axis=1)
     record.update(particles=len(x), newton_steps=int(solver["newton_steps"]),
@@ -100,12 +102,12 @@ def sew(name: str, pattern: str, resolution: float, self_collision: float | None
     return record
 
 
-def _fold_angles(pattern: str, resolution: float, x: np.ndarray) -> dict:
+def _fold_angles(pattern: str, resolution: float, x: np.ndarray, symmetric: bool = False) -> dict:
     """Percentiles of the creases' |fold angle| (degrees) at positions x, if the pattern has folds."""
     from clothjax import garment
 
     p = garment.shipped(pattern) if pattern in garment.SHIPPED else garment.read_garmentcode(pattern)
-    mesh = garment.mesh_pattern(p, resolution)  # the command's own mesh: deterministic
+    mesh = garment.mesh_pattern(p, resolution, symmetric=symmetric)  # the command's own mesh: deterministic
     if mesh.creases is None or mesh.n_particles != len(x):
         return {}
     # the pleats' pressed folds; the seams' hinges rest flat
@@ -127,10 +129,11 @@ def main():
     p.add_argument("--wrap", action="store_true", help="`clothjax garment --wrap`: placed panels rolled round the body")
     p.add_argument("--friction", type=float, metavar="MU", help="`clothjax garment --friction`: the body's friction")
     p.add_argument("--seam-bending", action="store_true", help="`clothjax garment --seam-bending`")
+    p.add_argument("--symmetric", action="store_true", help="`clothjax garment --symmetric`")
     args = p.parse_args()
     for name in args.only or GARMENTS:
         print(json.dumps(sew(name, GARMENTS[name], args.resolution, args.self_collision, args.coarse, args.wrap,
-                             args.friction, args.seam_bending)), flush=True)
+                             args.friction, args.seam_bending, args.symmetric)), flush=True)
 
 
 if __name__ == "__main__":

@@ -186,6 +186,8 @@ def add_sewing_arguments(p: argparse.ArgumentParser) -> None:
                    help="the body's friction coefficient on the garment, e.g. 0.3 (default: frictionless)")
     p.add_argument("--seam-bending", action="store_true",
                    help="seams bend like the cloth across them (default: free hinges); use with --friction")
+    p.add_argument("--symmetric", action="store_true",
+                   help="mesh symmetric panels symmetrically and congruent ones (sleeves) alike")
 
 
 def sewing_defaults() -> dict:
@@ -234,7 +236,7 @@ def sewing_request(args, pattern_name: str):
     pattern = garment.arrange(pattern, body, wrap=args.wrap)
     options = dict(body=body, resolution=resolution, max_steps=args.max_steps, seam_tolerance=tolerance,
                    self_collision=args.self_collision, coarse=coarse or None, wrap=args.wrap,
-                   friction=friction or None, seam_bending=args.seam_bending)
+                   friction=friction or None, seam_bending=args.seam_bending, symmetric=args.symmetric)
     return pattern, options
 
 

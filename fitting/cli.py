@@ -253,7 +253,7 @@ def _garment_request(args) -> tuple[list, object]:
     pattern, options = sewing_request(args, args.pattern)
     fabric = fabric_from_args(args)
     # the mesh `sew` will make (in a second, before minutes of sewing; `GarmentSetup` checks the sewn one)
-    n = garment.mesh_pattern(pattern, options["resolution"]).n_particles
+    n = garment.mesh_pattern(pattern, options["resolution"], symmetric=options["symmetric"]).n_particles
     if len(target.points) < n:
         raise UsageError(f"the scan {args.target} has {len(target.points)} points; the {pattern.name} at "
                          f"{100 * options['resolution']:g} cm has {n} particles: a garment scan is either "

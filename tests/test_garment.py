@@ -219,10 +219,11 @@ def test_partial_stitch_and_outline_kept():
     p = G.Pattern({"a": a, "b": b}, (G.Stitch(G.SeamSide("a", 0, 0.25, 0.75), G.SeamSide("b", 2)),))
     m = G.mesh_pattern(p, 0.02)
     pairs = m.seams
-    # 10 cm at 2 cm: 5 segments, made 6 (an even number: `meshing._uniform`), 7 matched points
-    assert len(pairs) == 7
-    np.testing.assert_allclose(m.cloth.uv[pairs[:, 0], 0], np.linspace(0.05, 0.15, 7), atol=1e-12)
-    np.testing.assert_allclose(m.cloth.uv[pairs[:, 1], 0], np.linspace(0.0, 0.1, 7), atol=1e-12)  # b's edge 2 runs −u
+    assert len(pairs) == 6  # 10 cm at 2 cm: 5 segments, 6 matched points
+    np.testing.assert_allclose(m.cloth.uv[pairs[:, 0], 0], np.linspace(0.05, 0.15, 6), atol=1e-12)
+    np.testing.assert_allclose(m.cloth.uv[pairs[:, 1], 0], np.linspace(0.0, 0.1, 6), atol=1e-12)
+    # symmetric: every stretch has an even number of segments (an axis across it meets a point)
+    assert len(G.mesh_pattern(p, 0.02, symmetric=True).seams) == 7  # b's edge 2 runs −u
     np.testing.assert_allclose(m.positions[m.panel == 1][:, 2], 0.05)
 
 
@@ -258,15 +259,16 @@ def test_a_seam_bends_like_the_cloth_it_joins(cotton):
     from the seam as from a hinge, kinked by over 50°."""
     length = 0.04
     # Each strip's clamped panel reaches as far behind the clamp line x = 0 as it reaches
-    # beyond: it is meshed symmetrically about that line, which is then a row of particles
-    # (a clamp line between particles is ragged, and the strip droops some % further).
+    # beyond and is meshed symmetrically: the clamp line, its axis, is then a row of particles
+    # (on Triangle's own mesh it ran between particles: ragged, and the uncut strip drooped
+    # 5 % past the heavy elastica, the sewn one 4 %).
     uncut = G.Pattern({"a": rectangle_panel(2 * length, 0.02, translation=(-length, 0.0, 0.0))})
     cut = G.Pattern({"a": rectangle_panel(length, 0.02, translation=(-length / 2, 0.0, 0.0)),
                      "b": rectangle_panel(length / 2, 0.02, translation=(length / 2, 0.0, 0.0))},
                     (G.Stitch(G.SeamSide("a", 1), G.SeamSide("b", 3)),))
 
     def droop(pattern, seam_bending):
-        m = G.mesh_pattern(pattern, 0.004, seam_bending=seam_bending)
+        m = G.mesh_pattern(pattern, 0.004, seam_bending=seam_bending, symmetric=True)
         assert np.sum(np.abs(m.positions[:, 0]) <= 1e-9) >= 6  # the clamp line, 2 cm at 4 mm
         scene = G.garment_scene(m, held=m.positions[:, 0] <= 1e-9, seam_stiffness=1e5)
         return m, np.asarray(cj.settle(scene, cotton, max_steps=600).positions)

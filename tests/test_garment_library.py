@@ -153,7 +153,7 @@ def test_garment_command_bad_input_one_line_exit_2(tmp_path, capsys, args, match
     (["fit", "garment", "--pattern", "kilt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5"],
      "pattern must be one of skirt, shirt, dress"),
     (["fit", "garment", "--pattern", "skirt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5", "--resolution", "0.03"],
-     "the scan {d}/scan.csv has 40 points; the skirt at 3 cm has 876 particles"),
+     "the scan {d}/scan.csv has 40 points; the skirt at 3 cm has 870 particles"),
     (["fit", "garment", "--pattern", "skirt", "--target", "{d}/radii.csv", "--out", "{d}/f.h5"],
      "not to a shadow contour"),
     (["fit", "garment", "--pattern", "skirt", "--target", "{d}/scan.csv", "--out", "{d}/f.h5", "--length", "0.1"],
@@ -224,10 +224,17 @@ def test_garment_command_sews_the_skirt(tmp_path, capsys):
         assert float(jnp.min(body.signed_distance(jnp.asarray(x)))) > -2e-3
         # the skirt hangs from the waist: its top at the mannequin's waist, the hem below the hips
         assert 1.0 < x[:, 2].max() < 1.12 and x[:, 2].min() < 0.6
-        # skirt and mannequin are symmetric left to right, and so is the sewn skirt (its panels
-        # are meshed symmetrically): without, the skirt turned about the body and hung 3.5 cm askew
-        assert cKDTree(x).query(x * [-1.0, 1.0, 1.0])[0].max() < 1e-6
     assert faces.max() < len(x)
+
+
+@pytest.mark.parametrize("name", ["skirt", "shirt"])
+def test_a_symmetric_pattern_meshed_symmetrically_sews_symmetric(name):
+    """`sew(symmetric=True)`: skirt and shirt are symmetric left to right, like the mannequin,
+    and so are their meshes (the shirt's sleeves meshed alike), so the garments sew
+    symmetric (on Triangle's own meshes the 5 cm skirt hangs up to 3.5 cm askew)."""
+    denim = cj.named_fabrics()["denim"]
+    x = G.sew(G.shipped(name), denim, resolution=0.05, symmetric=True).positions
+    assert cKDTree(x).query(x * [-1.0, 1.0, 1.0])[0].max() < 1e-6
 
 
 def test_gradient_through_a_sewn_sleeve_matches_finite_differences():
@@ -274,9 +281,6 @@ def test_shipped_garments_sew_onto_the_mannequin(name):
     assert report["converged"] and np.all(np.isfinite(sewn.positions))
     assert report["inside_2mm_fraction"] < 1e-3
     assert report["largest_seam_gap_m"] <= G.SEAM_TOLERANCE
-    # symmetric left to right, like the pattern and the mannequin (congruent, symmetric meshes)
-    x = np.asarray(sewn.positions)
-    assert cKDTree(x).query(x * [-1.0, 1.0, 1.0])[0].max() < 1e-6
 
 
 def test_a_sewn_garments_report_is_measured_once_and_handed_out_as_copies(monkeypatch):

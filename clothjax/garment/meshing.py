@@ -113,10 +113,11 @@ TACK_LENGTH = 0.01
 times this, whatever the mesh."""
 
 
-def _uniform(lo: float, hi: float, length: float, spacing: float, inside=()) -> np.ndarray:
+def _uniform(lo: float, hi: float, length: float, spacing: float, inside=(), even: bool = False) -> np.ndarray:
     """Fractions from lo (included) to hi (excluded), at most `spacing` apart over an edge of
     `length` m, with every fraction of `inside` (strictly between lo and hi) among them;
-    each stretch between those split into an even number of parts where it needs more than one."""
+    with `even`, each stretch between those split into an even number of parts where it
+    needs more than one."""
     breaks = [lo]
     for f in sorted(f for f in inside if lo + 1e-9 < f < hi - 1e-9):
         if f > breaks[-1] + 1e-9:  # a fold's end and a tack may share a point
@@ -127,13 +128,14 @@ def _uniform(lo: float, hi: float, length: float, spacing: float, inside=()) -> 
         m = segment_count((b - a) * length, spacing)
         # even, so that a stretch's middle is a point: where a symmetric panel's outline
         # crosses its axis there, the panel is meshed symmetrically (`triangulate`'s mirror)
-        m += m % 2 if m > 1 else 0
+        m += m % 2 if even and m > 1 else 0
         parts.append(a + (b - a) * np.arange(m) / m)
     return np.concatenate(parts)
 
 
 def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 30.0,
-                 length_tolerance: float = SEAM_EASE, seam_bending: bool = False) -> GarmentMesh:
+                 length_tolerance: float = SEAM_EASE, seam_bending: bool = False,
+                 symmetric: bool = False) -> GarmentMesh:
     """Mesh every panel of the pattern with particles about `spacing` (m) apart, matched
     one to one along every stitch; triangles have no angle below `min_angle` (degrees).
 
@@ -144,7 +146,12 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
     particles (stitch −1). With `seam_bending`, every stitch gets a hinge per segment that
     bends like the cloth across it (`_seam_hinges`): without, a seam is a free hinge, along
     which a sewn garment folds at no cost (sleeves folded back through the bodice at the
-    armholes; a two-panel cantilever kinked by 54° at its seam).
+    armholes; a two-panel cantilever kinked by 54° at its seam). With `symmetric`, a piece
+    whose outline is mirror-symmetric is meshed symmetrically (`triangulate`'s `mirror`), a
+    piece congruent to one meshed before is meshed alike (`congruent_mesh`: a left and a
+    right sleeve), and each stretch of an edge has an even number of segments (so that an
+    axis crossing it meets a point): a symmetric pattern then has a symmetric mesh, which
+    Triangle alone does not give.
 
     Raises `PatternError` if the pattern does not validate (`Pattern.validate` with
     `length_tolerance`) or the spacing is not a positive length."""
@@ -178,7 +185,7 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
                 r = (f - side.start) / (side.end - side.start)
                 if 1e-9 < r < 1 - 1e-9:
                     inside.append(1 - r if flip(side) else r)
-        s_points = np.append(_uniform(0.0, 1.0, length, spacing, inside), 1.0)
+        s_points = np.append(_uniform(0.0, 1.0, length, spacing, inside, symmetric), 1.0)
         for side in (st.a, st.b):
             t = 1.0 - s_points if flip(side) else s_points
             f = np.sort(side.start + t * (side.end - side.start))
@@ -198,11 +205,11 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             fractions, at = [], 0.0
             for lo, hi, f in sorted(cuts.get((name, e_index), []), key=lambda c: c[0]):
                 if lo > at + 1e-12:  # an unstitched stretch before this one
-                    fractions.append(_uniform(at, lo, edge.length, spacing, extra))
+                    fractions.append(_uniform(at, lo, edge.length, spacing, extra, symmetric))
                 fractions.append(f)
                 at = hi
             if at < 1.0 - 1e-12:
-                fractions.append(_uniform(at, 1.0, edge.length, spacing, extra))
+                fractions.append(_uniform(at, 1.0, edge.length, spacing, extra, symmetric))
             f = np.concatenate(fractions)
             outline.append(edge.at_lengths(f))
             owners.append((e_index, f))
@@ -227,13 +234,11 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             # A piece narrower than two spacings (a pleat's strip between its folds) gets
             # points inside it: a bending stencil needs three rows of points across.
             width = 2 * abs(polygon_area(loop)) / np.sum(np.linalg.norm(loop - np.roll(loop, -1, 0), axis=1))
-            # a piece congruent to one already meshed (a left and a right sleeve) is meshed
-            # alike, and a symmetric piece symmetrically: a symmetric garment stays symmetric
             cloth = next((c for c in (congruent_mesh(old, len(shape), loop, grain=panel.grain)
-                                      for shape, old in meshed) if c is not None), None)
+                                      for shape, old in meshed) if c is not None), None) if symmetric else None
             if cloth is None:
                 cloth = triangulate(loop, min(spacing, width / 2), grain=panel.grain, min_angle=min_angle,
-                                    keep_outline=True, mirror=True)
+                                    keep_outline=True, mirror=symmetric)
                 meshed.append((loop, cloth))
             ids.append({key: offset + i for i, key in enumerate(piece)})
             local = np.concatenate([cloth.uv, np.zeros((cloth.n_particles, 1))], 1) @ rotation.T + shift

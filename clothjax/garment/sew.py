@@ -223,7 +223,8 @@ class SewnGarment:
 def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_stiffness: float = SEAM_STIFFNESS,
         seam_tolerance: float = SEAM_TOLERANCE, max_steps: int = 3000, max_move: float | None = MAX_MOVE,
         self_collision: float | None = None, coarse: float | None = COARSE_SPACING, wrap: bool = False,
-        friction: float | None = None, seam_bending: bool = False, progress=None) -> SewnGarment:
+        friction: float | None = None, seam_bending: bool = False, symmetric: bool = False,
+        progress=None) -> SewnGarment:
     """Sew a pattern onto a body and drape it: the seed paper's 2D → 3D step in one solve.
 
     The panels start where the pattern places them (flat, or rolled onto cylinders around
@@ -266,6 +267,13 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         seam_bending: the seams bend like the cloth (`mesh_pattern`'s `seam_bending`; use
             it with friction: without, the skirt turns about the waist), or (False, the
             default) are free hinges.
+        symmetric: mesh symmetric panels symmetrically and congruent ones alike
+            (`mesh_pattern`'s `symmetric`). Off by default: a symmetric pattern on the
+            symmetric mannequin then sews symmetric (Triangle's meshes make it turn about
+            the body by a few degrees, and the 1 cm skirt's fine solve took 201 steps,
+            against 77), but the symmetric drape is one of many within 10⁻⁴ J of each
+            other, and the skirt's garment fits and its gradient check, measured on the
+            default meshes, do not hold on it (see the README).
         progress: optional callback(step, residual_N, energy_J, damping).
 
     Raises `PatternError` for a pattern that cannot be sewn, `RuntimeError` (saying what to
@@ -279,13 +287,13 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     start = time.perf_counter()
     pattern = arrange(pattern, body, wrap=wrap)  # the pattern itself if nothing is to arrange
     collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
-    mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending)
+    mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending, symmetric=symmetric)
     options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
                    max_move=max_move, self_collision=self_collision, friction=friction, progress=progress)
     mesh_c, x0, coarse_steps, tightened = None, None, 0, 0
     if coarse is not None and coarse >= 2.0 * resolution:
         try:
-            mesh_c = mesh_pattern(pattern, coarse, seam_bending=seam_bending)
+            mesh_c = mesh_pattern(pattern, coarse, seam_bending=seam_bending, symmetric=symmetric)
         except PatternError:
             pass  # a part narrower than the coarse spacing: the fine mesh is sewn from flat
     if mesh_c is not None:
