@@ -401,14 +401,13 @@ def triangulate(outline, spacing: float, *, holes=(), segments=(), points=None, 
     """
     import triangle as tr
 
-    if mirror and keep_outline and not holes and not segments and points is None:
-        ring = _points(outline, "outline", closed=True)
-        axis = mirror_axis(ring)
-        if axis is not None:
-            return _mirrored(ring, axis, spacing, grain, min_angle)
     outer = _points(outline, "outline", closed=True)
     size = float(np.max(np.ptp(outer, axis=0)))
     _check_spacing(spacing, size)
+    if mirror and keep_outline and not holes and not segments and points is None:
+        axis = mirror_axis(outer)
+        if axis is not None:
+            return _mirrored(outer, axis, spacing, grain, min_angle)
     loops = [outer] + [_points(h, f"hole {k}", closed=True) for k, h in enumerate(holes)]
     for k, loop in enumerate(loops):
         crossing = _self_intersection(loop)
@@ -484,19 +483,26 @@ def mirror_axis(ring: Float[np.ndarray, "M 2"], rtol: float = 1e-7) -> tuple[int
         fixed = i[(2 * i - c) % m == 0]
         if len(fixed) != 2:  # the axis crosses a side between two points
             continue
-        d = ring - ring[(c - i) % m]  # along the normal of the axis, for a reflection
-        k = int(np.argmax(np.linalg.norm(d, axis=1)))
-        if np.linalg.norm(d[k]) <= tol:
+        a, b = int(fixed[0]), int(fixed[1])
+        if np.linalg.norm(ring[b] - ring[a]) <= tol or _isometry(ring[(c - i) % m], ring, -1, tol) is None:
             continue
-        normal = d[k] / np.linalg.norm(d[k])
-        mid = 0.5 * (ring + ring[(c - i) % m])
-        side = (ring - mid[fixed[0]]) @ normal
-        if (np.max(np.abs(d[:, 0] * normal[1] - d[:, 1] * normal[0])) <= tol and np.max(np.abs((mid - mid[fixed[0]]) @ normal)) <= tol):
-            a, b = int(fixed[0]), int(fixed[1])
-            chain = (a + np.arange(1, (b - a) % m)) % m  # from a to b, both left out
-            if len(chain) and (np.all(side[chain] > tol) or np.all(side[chain] < -tol)):
-                return c, a, b
+        d, o = ring[b] - ring[a], ring - ring[a]
+        side = (d[0] * o[:, 1] - d[1] * o[:, 0]) / np.linalg.norm(d)
+        chain = (a + np.arange(1, (b - a) % m)) % m  # from a to b, both left out
+        if len(chain) and (np.all(side[chain] > tol) or np.all(side[chain] < -tol)):
+            return c, a, b
     return None
+
+
+def _isometry(a: np.ndarray, b: np.ndarray, sense: int, tol: float):
+    """The rotation (`sense` 1) or reflection (−1) R and the centroids (ca, cb) that take
+    points a (M, 2) onto b point for point, b ≈ (a − ca) Rᵀ + cb within `tol`; or None."""
+    ca, cb = a.mean(0), b.mean(0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    turn = (u @ np.diag([1.0, float(sense) * np.sign(np.linalg.det(u @ vt))]) @ vt).T
+    if np.max(np.abs((a - ca) @ turn.T + cb - b)) > tol:
+        return None
+    return turn, ca, cb
 
 
 def _mirrored(ring: np.ndarray, axis: tuple[int, int, int], spacing: float, grain: float,
@@ -524,7 +530,8 @@ def _mirrored(ring: np.ndarray, axis: tuple[int, int, int], spacing: float, grai
     other = np.concatenate([(c - chain) % m, axis_ids, first + inner + np.arange(inner)])
     faces = np.asarray(half.faces)
     uv = np.concatenate([ring, across, uv_inner, reflected])
-    return Cloth(uv, np.concatenate([this[faces], other[faces][:, ::-1]]), grain)
+    # the reflected faces turn clockwise: `Cloth` turns them back
+    return Cloth(uv, np.concatenate([this[faces], other[faces]]), grain)
 
 
 def congruent_mesh(cloth: Cloth, n_outline: int, outline: Float[np.ndarray, "M 2"], *,
@@ -551,18 +558,16 @@ def congruent_mesh(cloth: Cloth, n_outline: int, outline: Float[np.ndarray, "M 2
             sides = side_a[order] if sense == 1 else side_a[(order - 1) % m]
             if np.max(np.abs(sides - side_b)) > tol:
                 continue
-            p, q = a[order] - a[order].mean(0), b - b.mean(0)
-            u, _, vt = np.linalg.svd(p.T @ q)
-            flip = np.diag([1.0, float(sense) * np.sign(np.linalg.det(u @ vt))])
-            turn = (u @ flip @ vt).T  # the best rotation (sense 1) or reflection (−1) taking p to q
-            if np.max(np.abs(p @ turn.T - q)) > tol:
+            moved = _isometry(a[order], b, sense, tol)
+            if moved is None:
                 continue
+            turn, ca, cb = moved
             ids = np.empty(cloth.n_particles, int)
             ids[order] = i
             ids[m:] = np.arange(m, cloth.n_particles)
-            inner = (np.asarray(cloth.uv, float)[m:] - a[order].mean(0)) @ turn.T + b.mean(0)
-            faces = ids[np.asarray(cloth.faces)]
-            return Cloth(np.concatenate([b, inner]), faces if sense == 1 else faces[:, ::-1],
+            inner = (np.asarray(cloth.uv, float)[m:] - ca) @ turn.T + cb
+            # a mirrored face turns clockwise: `Cloth` turns it back
+            return Cloth(np.concatenate([b, inner]), ids[np.asarray(cloth.faces)],
                          cloth.grain if grain is None else grain)
     return None
 

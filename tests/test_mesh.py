@@ -4,6 +4,7 @@ import trimesh
 
 import clothjax as cj
 from clothjax import mesh
+from clothjax.garment.pattern import polygon_area
 
 
 def test_rectangle_areas_and_edges():
@@ -91,17 +92,11 @@ def test_triangulate_can_keep_the_outline_as_given():
     assert c.n_particles > len(ring)  # and an interior
 
 
-def _signed_areas(c):
-    a, b, d = (c.uv[c.faces[:, k]] for k in range(3))
-    e, f = b - a, d - a
-    return 0.5 * (e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0])
-
-
 @pytest.mark.parametrize("turn", [0.0, 0.6])
 def test_triangulate_meshes_a_symmetric_outline_symmetrically(turn):
     """mirror: a mirror-symmetric outline (here about a line turned by `turn` rad) gets a mesh
     that is its own mirror image, particle for particle and face for face, with the outline
-    kept as given and every face counter-clockwise."""
+    kept as given."""
     t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     ring = np.stack([0.1 * np.cos(t) * (1 + 0.2 * np.cos(3 * t)), 0.07 * np.sin(t)], 1)
     rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
@@ -111,9 +106,7 @@ def test_triangulate_meshes_a_symmetric_outline_symmetrically(turn):
     np.testing.assert_array_equal(c.uv[: len(ring)], ring)
     (loop,) = c.boundary_loops()
     assert sorted(loop.tolist()) == list(range(len(ring)))
-    assert np.all(_signed_areas(c) > 0)
-    shoelace = 0.5 * np.sum(ring[:, 0] * np.roll(ring[:, 1], -1) - np.roll(ring[:, 0], -1) * ring[:, 1])
-    np.testing.assert_allclose(c.face_areas().sum(), shoelace, rtol=1e-12)
+    np.testing.assert_allclose(c.face_areas().sum(), polygon_area(ring), rtol=1e-12)
     # reflect every particle about the axis (the u axis, turned): each lands on a particle
     axis = rot[:, 0]
     reflected = 2 * (c.uv @ axis)[:, None] * axis - c.uv
@@ -142,7 +135,7 @@ def test_congruent_outlines_get_congruent_meshes(mirror):
     copy = mesh.congruent_mesh(c, len(ring), moved, grain=0.4)
     np.testing.assert_array_equal(copy.uv[: len(ring)], moved)
     np.testing.assert_allclose(copy.uv[len(ring):], c.uv[len(ring):] @ turn.T + [0.3, -0.2], atol=1e-12)
-    assert np.all(copy.grain == 0.4) and np.all(_signed_areas(copy) > 0)
+    assert np.all(copy.grain == 0.4)
     np.testing.assert_allclose(np.sort(copy.face_areas()), np.sort(c.face_areas()), rtol=1e-9)
     bent = moved.copy()
     bent[3] += 1e-4

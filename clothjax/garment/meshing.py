@@ -239,7 +239,8 @@ def mesh_pattern(pattern: Pattern, spacing: float = 0.01, *, min_angle: float = 
             if cloth is None:
                 cloth = triangulate(loop, min(spacing, width / 2), grain=panel.grain, min_angle=min_angle,
                                     keep_outline=True, mirror=symmetric)
-                meshed.append((loop, cloth))
+                if symmetric:
+                    meshed.append((loop, cloth))
             ids.append({key: offset + i for i, key in enumerate(piece)})
             local = np.concatenate([cloth.uv, np.zeros((cloth.n_particles, 1))], 1) @ rotation.T + shift
             uv.append(cloth.uv)
