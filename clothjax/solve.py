@@ -68,6 +68,21 @@ def _free_energy(q: Float[Array, "n 3"], params: tuple[Scene, Fabric]) -> Float[
     return scene.potential_energy(scene.expand(q), fabric)
 
 
+def _hessian_product(q: Float[Array, "n 3"], params: tuple[Scene, Fabric]) -> Callable:
+    """d ↦ ∇²E(q) d over the free particles, linearised once at q (so that each product runs
+    only the tangent part). The contact's part comes from its per-particle 3×3 blocks
+    (`Contact.hessian`), evaluated once here, not from the linearised distance: on the 1 cm
+    skirt (7,234 particles, the mannequin's formula) a linearisation and ten products took
+    54 ms against 95 ms."""
+    scene, fabric = params
+    if scene.contact is None:
+        return jax.linearize(lambda y: jax.grad(_free_energy)(y, params), q)[1]
+    blocks = scene.contact.hessian(scene.expand(q)[scene.free], scene.area[scene.free])
+    apart = eqx.tree_at(lambda s: s.contact, scene, None)
+    rest = jax.linearize(lambda y: jax.grad(_free_energy)(y, (apart, fabric)), q)[1]
+    return lambda d: rest(d) + jnp.einsum("nij,nj->ni", blocks, d)
+
+
 def _force_tolerance(scene: Scene, fabric: Fabric, rtol: float) -> Float[Array, ""]:
     """Force below which a free particle counts as balanced, N.
 
@@ -128,15 +143,17 @@ def _pcg(hvp: Callable, precondition: Callable, b: Array, max_steps: int, forcin
     return x, xax, k
 
 
-def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_growth: int = 4,
+def _line_search(value_and_grad: Callable, path: Callable, e: Array, g: Array, slope: Array, max_growth: int = 4,
                  longest: Array | float = jnp.inf):
     """Step length t along dq: backtrack to Armijo's condition from t = 1, or, when the
     full step is accepted at once, keep doubling it while the energy falls (the tangent
     stiffness overestimates the stiffness of cloth that is about to fold), up to 2^max_growth
-    and to no more than t = `longest`.
+    and to no more than t = `longest`. `e`, `g`: the energy and its gradient at t = 0.
 
-    One loop evaluates every trial step, so the energy appears once in the compiled
-    program (each copy of it costs compile time: the solver is compiled per mesh)."""
+    Returns (t, E, ∇E at t). One loop evaluates every trial step with its gradient, so the
+    energy and its gradient appear once in the compiled program (each copy costs compile
+    time: the solver is compiled per mesh), and the step taken needs no evaluation after
+    (most steps are taken at their first trial)."""
     tiny = lambda t: jnp.abs(t * slope) <= 1e-12 * (jnp.abs(e) + 1e-300)
     may_grow = ~tiny(1.0) & (2.0 <= longest)  # below round-off, a longer step is noise
 
@@ -144,25 +161,25 @@ def _line_search(energy: Callable, path: Callable, e: Array, slope: Array, max_g
         return ~c[-1]
 
     def body(c):
-        t_try, t, e_t, growing, halvings, doublings, _ = c
-        e_try = energy(path(t_try))
+        t_try, t, e_t, g_t, growing, halvings, doublings, _ = c
+        e_try, g_try = value_and_grad(path(t_try))
         # backtracking: t_try = 2^-halvings
         settled = (e_try <= e + 1e-4 * t_try * slope) | tiny(t_try) | (halvings >= 30)
         grow = settled & (halvings == 0) & (e_try < e) & may_grow
         # growing: t_try = 2 t, which `longest` allows
         better = growing & (e_try < e_t)
         take = jnp.where(growing, better, settled)
-        t, e_t = jnp.where(take, t_try, t), jnp.where(take, e_try, e_t)
+        t, e_t, g_t = jnp.where(take, t_try, t), jnp.where(take, e_try, e_t), jnp.where(take, g_try, g_t)
         doublings = doublings + better
         more = jnp.where(growing, better & (doublings < max_growth) & (2.0 * t <= longest), grow)
         done = jnp.where(growing, ~more, settled & ~grow)
         t_next = jnp.where(growing | grow, 2.0 * t, 0.5 * t_try)
-        return t_next, t, e_t, growing | grow, halvings + ~(growing | settled), doublings, done
+        return t_next, t, e_t, g_t, growing | grow, halvings + ~(growing | settled), doublings, done
 
     one = jnp.asarray(1.0, dtype=jnp.result_type(e))
-    c = (one, one, e, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(False))
-    _, t, e_t, *_ = lax.while_loop(cond, body, c)
-    return t, e_t
+    c = (one, one, e, g, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(False))
+    _, t, e_t, g_t, *_ = lax.while_loop(cond, body, c)
+    return t, e_t, g_t
 
 
 def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float, max_steps: int,
@@ -193,28 +210,30 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
     layout = scene.layout
     mdiag = jnp.repeat(scene.mass(fabric)[scene.free], 3).reshape(q0.shape)
     atol = _force_tolerance(scene, fabric, rtol)
-    value_and_grad = jax.value_and_grad(_free_energy)
-
-    e0, g0 = value_and_grad(q0, params)
+    if max_steps == 0:  # only check q0: a small program (see `settle`)
+        residual0 = jnp.max(jnp.abs(jax.grad(_free_energy)(q0, params)))
+        return q0, jnp.asarray(0), residual0, residual0 <= atol
     # First steps like implicit-Euler steps of a falling cloth: damping μ ~ g / (spacing/10).
     spacing = jnp.sqrt(jnp.mean(scene.area))
     mu0 = jnp.maximum(jnp.linalg.norm(scene.gravity), 1.0) / (0.1 * spacing)
 
-    def inner(q, e, g, mu, factor, step):
+    def inner(q, e, g, mu, factor, step, fresh):
         precondition = lambda r: factor.solve(r.reshape(-1)).reshape(q.shape)
 
         def cond(c):
-            q, e, g, mu, step, k, good, done = c
+            q, e, g, mu, step, k, good, done, fresh = c
             return good & ~done & (k < reuse) & (step < max_steps)
 
         def body(c):
-            q, e, g, mu, step, k, _, _ = c
+            q, e, g, mu, step, k, _, _, fresh = c
+            damping = mu
             # the self-collision candidates around q (the energy near q does not depend on them)
             params = (scene.with_contacts(scene.expand(q)), fabric)
-            energy = lambda y: _free_energy(y, params)
+            value_and_grad = lambda y: jax.value_and_grad(_free_energy)(y, params)
             # linearised once per step, so CG's products only run the tangent part (the 1 cm
-            # skirt: 13 ms a product against 20 ms for a jvp of the gradient)
-            _, hessian = jax.linearize(lambda y: jax.grad(_free_energy)(y, params), q)
+            # skirt: 13 ms a product against 20 ms for a jvp of the gradient, before the
+            # contact's part came from its blocks)
+            hessian = _hessian_product(q, params)
             hvp = lambda d: hessian(d) + mu * mdiag * d
             dq, dq_curvature, _ = _pcg(hvp, precondition, -g, cg_steps, NEWTON_CG_FORCING)
             finite = jnp.all(jnp.isfinite(dq)) & jnp.isfinite(dq_curvature)
@@ -235,9 +254,8 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
                 curvature = jnp.vdot(dq, hvp(dq) - mu * mdiag * dq)  # of the capped step
             slope = jnp.vdot(g, dq)
             path = lambda t: q + t * dq
-            t, e_t = _line_search(energy, path, e, slope, longest=longest)
+            t, e_new, g_new = _line_search(value_and_grad, path, e, g, slope, longest=longest)
             q_new = path(t)
-            e_new, g_new = value_and_grad(q_new, params)
             predicted = -(t * slope + 0.5 * t * t * curvature)
             ratio = (e - e_new) / jnp.where(predicted > 0, predicted, 1.0)
             # Near convergence energy changes may be below round-off: then judge by the force
@@ -249,12 +267,17 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             better = jnp.linalg.norm(g_new) < jnp.linalg.norm(g)
             measured = (e_new < e) & (jnp.abs(ratio - 1.0) < 0.5)
             accept = (slope < 0) & jnp.isfinite(e_new) & (((e_new < e) & ~tiny) | (tiny & (better | measured)))
+            # the start's own energy and gradient (see `state` below)
+            accept = accept | fresh
             q = jnp.where(accept, q_new, q)
             e = jnp.where(accept, e_new, e)
             g = jnp.where(accept, g_new, g)
             residual = jnp.max(jnp.abs(g))
             if progress is not None:
-                _progress((), progress, step + 1, residual, e, mu, has_side_effect=True)
+                def report():
+                    _progress((), progress, step + 1, residual, e, mu, has_side_effect=True)
+
+                lax.cond(fresh, lambda: None, report)
             # Damping (the trust region): relax it fast after full, well-predicted steps
             # (the preconditioner need not change: only the CG operator sees μ), keep it
             # after short steps, raise it after failures.
@@ -266,38 +289,45 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             # below 10⁻⁶ μ₀ the damping is negligible; keeping it there lets a failed step
             # bring it back to a useful value in a few increases
             mu = jnp.maximum(mu, 1e-6 * mu0)
-            # Keep the factor while the steps are full and well predicted.
-            return q, e, g, mu, step + 1, k + 1, full, residual <= atol
+            # Keep the factor while the steps are full and well predicted. The start's
+            # evaluation is no step: it leaves the damping, the count and the factor's use.
+            mu = jnp.where(fresh, damping, mu)
+            step, k = jnp.where(fresh, step, step + 1), jnp.where(fresh, k, k + 1)
+            return q, e, g, mu, step, k, full | fresh, residual <= atol, jnp.asarray(False)
 
-        c = (q, e, g, mu, step, jnp.asarray(0), jnp.asarray(True), jnp.asarray(False))
-        q, e, g, mu, step, k, good, done = lax.while_loop(cond, body, c)
-        return q, e, g, mu, step, done
+        c = (q, e, g, mu, step, jnp.asarray(0), jnp.asarray(True), jnp.asarray(False), fresh)
+        q, e, g, mu, step, k, good, done, fresh = lax.while_loop(cond, body, c)
+        return q, e, g, mu, step, done, fresh
 
     def cond(state):
-        q, e, g, mu, step, done, _ = state
+        q, e, g, mu, step, done, fresh, _ = state
         return ~done & (step < max_steps) & (mu < 1e30)
 
     constant = scene.constant_stiffness(fabric)
 
     def body(state):
-        q, e, g, mu, step, _, previous = state
+        q, e, g, mu, step, _, fresh, previous = state
         x = scene.expand(q)
         stiffness = scene.with_contacts(x).tangent_stiffness(x, fabric, constant)
         # in place of the last step's factor: each solve holds one factor at a time, its own
         factor = layout.factorise(stiffness.at[scene.diagonal_slots].add(mu * mdiag.reshape(-1)), replaces=previous)
         return lax.cond(
             factor.ok,
-            lambda: inner(q, e, g, mu, factor, step),
-            lambda: (q, e, g, 4.0 * mu, step + 1, jnp.asarray(False)),
+            lambda: inner(q, e, g, mu, factor, step, fresh),
+            lambda: (q, e, g, 4.0 * mu, step + 1, jnp.asarray(False), fresh),
         ) + (factor.token,)
 
-    done0 = jnp.max(jnp.abs(g0)) <= atol
-    if max_steps == 0:  # only check q0: a small program (see `settle`)
-        return q0, jnp.asarray(0), jnp.max(jnp.abs(g0)), done0
-    state = (q0, e0, g0, mu0, jnp.asarray(0), done0, layout.no_factor())
-    q, e, g, mu, step, done, last = lax.while_loop(cond, body, state)
+    # The start's energy and gradient are not evaluated here but by the first pass of the
+    # inner loop (`fresh`): from a zero gradient its CG step is zero, and its line search,
+    # against an infinite energy, takes t = 1, the start, with the energy and gradient
+    # there. A second copy of the energy's gradient in the program cost its compile time
+    # (the solver is compiled per mesh), where the pass costs a product and two solves.
+    state = (q0, jnp.asarray(jnp.inf, q0.dtype), jnp.zeros_like(q0), mu0, jnp.asarray(0), jnp.asarray(False),
+             jnp.asarray(True), layout.no_factor())
+    q, e, g, mu, step, done, fresh, last = lax.while_loop(cond, body, state)
     q = layout.release(last, q)
-    return q, step, jnp.max(jnp.abs(g)), done
+    # fresh: no factor of the first step's matrix was ever found, nor the start's force
+    return q, step, jnp.where(fresh, jnp.inf, jnp.max(jnp.abs(g))), done
 
 
 def _minimise_each(params: tuple[Scene, Fabric], q0: Float[Array, "n 3"], rtol: float, max_steps: int,
@@ -349,7 +379,7 @@ def _implicit_bwd(residuals, q_bar, perturbed, params, q_star):
         tangent.ok, lambda: tangent,
         lambda: scene.layout.factorise(stiffness.at[scene.diagonal_slots].add(shift)),
     )
-    _, hessian = jax.linearize(lambda q: grad_q(q, params), q_star)
+    hessian = _hessian_product(q_star, params)
     precondition = lambda r: factor.solve(r.reshape(-1)).reshape(r.shape)
     lam, _, steps = _pcg(hessian, precondition, q_bar, IMPLICIT_CG_STEPS, IMPLICIT_CG_RTOL, truncated=False)
     for token in (exact.token, tangent.token, factor.token):

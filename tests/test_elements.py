@@ -58,6 +58,23 @@ def test_springs_energy_and_dashpot():
     np.testing.assert_allclose(f, [[1.0, 0, 0], [-1.0, 0, 0]])
 
 
+def test_contact_hessian_blocks_are_the_energys_hessian():
+    """The solver's Hessian products take the contact's part from its per-particle blocks:
+    they must be the diagonal blocks of the full Hessian, and every other block zero."""
+    from clothjax.garment import Mannequin
+
+    contact = cj.Contact([cj.Plane(), Mannequin.make()], stiffness=1e6, margin=1e-3)
+    # particles in the margin of the floor, inside the torso's margin, and far from both
+    x = jnp.array([[0.3, 0.0, 2e-4], [0.0, -0.125, 1.05], [0.16, 0.0, 1.0], [5.0, 5.0, 5.0]])
+    area = jnp.array([1e-4, 2e-4, 3e-4, 1e-4])
+    full = jax.hessian(lambda y: contact.energy(y.reshape(-1, 3), area))(x.reshape(-1)).reshape(4, 3, 4, 3)
+    blocks = contact.hessian(x, area)
+    assert float(jnp.max(jnp.abs(blocks[:3]))) > 1.0  # the first three are in contact
+    for i in range(4):
+        for j in range(4):
+            np.testing.assert_allclose(full[i, :, j, :], blocks[i] if i == j else 0.0, rtol=1e-9, atol=1e-9)
+
+
 def test_contact_pushes_out_of_colliders():
     contact = cj.Contact([cj.Plane(), cj.Sphere((0, 0, 1.0), 0.5)], stiffness=1e6, margin=1e-3)
     x = jnp.array([[0.0, 0.0, -1e-3], [0.0, 0.0, 0.6], [5.0, 5.0, 5.0]])
