@@ -35,12 +35,12 @@ from .mesh import Cloth, MeshError  # noqa: E402
 from .scene import Scene  # noqa: E402
 from .tethers import Tethers  # noqa: E402
 from .friction import Friction  # noqa: E402
-from .solve import Equilibrium, GradientWarning, SettleError, settle  # noqa: E402
+from .solve import Equilibrium, GradientWarning, SettleError, precompile_settle, settle  # noqa: E402
 
 __all__ = [
     "LRUJit", "cache_directory", "lru_jit", "persistent_cache",
     "GRAVITY", "AbstractBending", "AbstractElements", "AbstractSprings", "Bending", "CREASE_WIDTH", "Capsule", "Cloth", "Collider", "Contact", "Creases", "Drape",
     "Equilibrium", "Fabric", "Friction", "GradientWarning", "GridSDF", "MeshError", "OffsetSprings", "Plane", "Scene", "SelfCollision", "SettleError", "Sphere", "Springs", "StretchShear", "StructuredBending",
     "SupportDisc", "SymplecticEuler", "Tethers", "Trajectory", "cloth_term", "crossings", "fold_angles", "garment", "lab", "limit_elongation", "load", "mesh",
-    "named_fabrics", "point_triangle_distance", "settle", "simulate", "stable_time_step", "sweep", "total_energy", "vector_field",
+    "named_fabrics", "point_triangle_distance", "precompile_settle", "settle", "simulate", "stable_time_step", "sweep", "total_energy", "vector_field",
 ]

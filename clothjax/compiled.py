@@ -109,6 +109,17 @@ class LRUJit:
                         return eqx.combine(out, outputs["static"])
             return eqx.combine(program(dynamic), outputs["static"])
 
+        def precompile(dynamic):
+            with first:  # a call of the same structure meanwhile waits for this compile
+                if ready.get(True) is None:
+                    program = self.saved.program(self.fn, run, outputs, static, dynamic) or jitted
+                    if isinstance(program, _SavedProgram):
+                        program.compile(dynamic)
+                    else:
+                        program.lower(dynamic).compile()
+                    ready[True] = program
+
+        call.precompile = precompile
         return call
 
     def __call__(self, *args, **kwargs):
@@ -123,6 +134,22 @@ class LRUJit:
             else:
                 self._programs.move_to_end(key)
         return program(dynamic)
+
+    def precompile(self, *args, **kwargs) -> None:
+        """Compile (or load) the program of these arguments' structure, without running it:
+        for another thread to do while this one runs another program (XLA compiles on one
+        core). A call of the same structure then runs it at once, or, if it comes while the
+        compile is under way, waits for it. The arguments are values, not tracers; only their
+        shapes, dtypes and static parts matter."""
+        dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
+        key = _structure(args, kwargs)
+        with self._lock:
+            program = self._programs.get(key)
+            if program is None:
+                program = self._programs[key] = self._compile(static)
+                while len(self._programs) > self.maxsize:
+                    self._programs.popitem(last=False)
+        program.precompile(dynamic)
 
     @property
     def n_programs(self) -> int:
@@ -278,7 +305,7 @@ class SavedPrograms:
         # its cache on commitment too, and a call whose start shape came out of another
         # program (committed) compiled the whole program again (17 s for a 2 cm skirt)
         flat = jax.jit(exported.call, in_shardings=jax.sharding.SingleDeviceSharding(jax.devices()[0]))
-        return lambda dynamic: jax.tree.unflatten(out_tree, flat(*jax.tree.leaves(dynamic)))
+        return _SavedProgram(flat, out_tree)
 
     def _save(self, path: Path, run: Callable, outputs: dict, in_tree, leaves):
         """Export run (traced once, here) for these leaves and write it; (exported, the
@@ -310,6 +337,20 @@ class SavedPrograms:
         except OSError:
             pass  # an unwritable cache only costs the traces it would have saved
         return exported, out_skeleton
+
+
+class _SavedProgram:
+    """A saved program, callable on the dynamic arguments; `compile(dynamic)` compiles it for
+    those arguments without running it (`LRUJit.precompile`)."""
+
+    def __init__(self, flat: Callable, out_tree):
+        self.flat, self.out_tree = flat, out_tree
+
+    def __call__(self, dynamic):
+        return jax.tree.unflatten(self.out_tree, self.flat(*jax.tree.leaves(dynamic)))
+
+    def compile(self, dynamic) -> None:
+        self.flat.lower(*jax.tree.leaves(dynamic)).compile()
 
 
 SAVED = SavedPrograms()

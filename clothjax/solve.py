@@ -502,6 +502,16 @@ def settle(
     return eq
 
 
+def precompile_settle(scene: Scene, fabric: Fabric, x0: Float[Array, "N 3"] | None = None, *, rtol: float = 1e-9,
+                      max_steps: int = 400, progress: bool = False, max_move: float | None = None) -> None:
+    """Compile the program of `settle(scene, fabric, x0, ...)` without solving: for a thread
+    to do while another solve runs (XLA compiles on one core, and a 1 cm garment's solver
+    takes it ~13 s). A `settle` of the same shapes and options then starts at once, or waits
+    for the compile if it comes first. `progress`: whether that call will pass a callback."""
+    _settle.precompile(scene, fabric, x0, rtol=rtol, max_steps=max_steps, max_move=max_move,
+                       progress=np.asarray(0, np.int64) if progress else None)
+
+
 _PROGRESS = Callbacks()
 """The progress callbacks of the solves running now: the compiled solver reports to the one
 its token names."""

@@ -192,6 +192,61 @@ def test_a_saved_program_compiles_once_for_committed_and_uncommitted_arguments(t
     assert len(compiled) == 1  # the first call's, and no other
 
 
+def test_a_program_precompiled_in_another_thread_runs_without_compiling_again(tmp_path, caplog):
+    """`LRUJit.precompile` (the fine garment's solver, compiled while the coarse one is sewn)
+    compiles the program a later call of the same structure runs: saved between processes
+    or not, the call compiles nothing."""
+    import logging
+    import threading
+
+    from clothjax.compiled import LRUJit, SavedPrograms
+
+    compiles = lambda: sum(r.getMessage().startswith("Finished XLA compilation") for r in caplog.records)
+    logging_compiles = jax.config.jax_log_compiles
+    jax.config.update("jax_log_compiles", True)  # in every thread (`jax.log_compiles()` is this one's)
+    try:
+        for saved in (SavedPrograms(tmp_path), SavedPrograms(keep=False)):
+            f = LRUJit(jnp.cumsum, saved=saved)
+            caplog.clear()
+            with caplog.at_level(logging.WARNING):
+                warm = threading.Thread(target=f.precompile, args=(np.arange(3.0),))
+                warm.start()
+                warm.join()
+                assert compiles() == 1
+                np.testing.assert_array_equal(f(np.arange(3.0)), [0, 1, 3])
+                np.testing.assert_array_equal(f(np.ones(3)), [1, 2, 3])
+                f.precompile(np.zeros(3))  # compiled already: nothing to do
+            assert compiles() == 1 and f.n_programs == 1
+    finally:
+        jax.config.update("jax_log_compiles", logging_compiles)
+
+
+def test_settle_precompiled_in_another_thread_starts_without_compiling(cotton, caplog):
+    """`precompile_settle` compiles the very program `settle` then runs (the structure of
+    its arguments, the step limit, the progress callback's token)."""
+    import logging
+    import threading
+
+    _, scene = lab.cantilever_scene(length=0.04, elements=(11, 2))
+    logging_compiles = jax.config.jax_log_compiles
+    jax.config.update("jax_log_compiles", True)
+    try:
+        warm = threading.Thread(target=cj.precompile_settle, args=(scene, cotton, scene.positions),
+                                kwargs=dict(max_steps=400, progress=True))
+        warm.start()
+        warm.join()
+        reports = []
+        with caplog.at_level(logging.WARNING):
+            caplog.clear()
+            eq = cj.settle(scene, cotton, scene.positions, max_steps=400, progress=lambda *r: reports.append(r))
+    finally:
+        jax.config.update("jax_log_compiles", logging_compiles)
+    assert bool(eq.converged) and len(reports) == int(eq.steps) >= 1
+    solver = [r.getMessage() for r in caplog.records
+              if r.getMessage().startswith(("Finished XLA compilation of jit(call)", "Finished XLA compilation of jit(run)"))]
+    assert not solver, solver
+
+
 def test_progress_reports_come_from_one_program_for_every_callback(cotton):
     from clothjax.solve import _settle
 

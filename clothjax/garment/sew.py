@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -290,37 +291,68 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending, symmetric=symmetric)
     options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
                    max_move=max_move, self_collision=self_collision, friction=friction, progress=progress)
-    mesh_c, x0, coarse_steps, tightened = None, None, 0, 0
+    mesh_c, x0, coarse_steps, tightened, fine = None, None, 0, 0, {}
     if coarse is not None and coarse >= 2.0 * resolution:
         try:
             mesh_c = mesh_pattern(pattern, coarse, seam_bending=seam_bending, symmetric=symmetric)
         except PatternError:
             pass  # a part narrower than the coarse spacing: the fine mesh is sewn from flat
     if mesh_c is not None:
+        # The fine mesh's scene is built and its solver compiled in another thread while
+        # the coarse garment is sewn: XLA compiles on one core, and the two solvers'
+        # compiles took 25 of the 1 cm skirt's 60 s one after the other.
+        warm = threading.Thread(target=_prepare, args=(fine, mesh, fabric, collider), kwargs=options, daemon=True)
+        warm.start()
         # the coarse garment is sewn tight, and the fine one starts at that stiffness: it
         # starts sewn, so the stiff seams pull it nowhere
         xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
         x0 = transfer(mesh_c, xc, mesh)
-    x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened, **options)
+        warm.join()
+    x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened,
+                                                   scene=fine.get("scene"), **options)
     return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
                        time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps,
                        scene)
 
 
+def _sewing_scene(mesh: GarmentMesh, collider, *, seam_stiffness: float, max_move, self_collision, friction):
+    """The scene `mesh` is sewn in, before any tightening."""
+    layers = {} if self_collision is None else dict(
+        self_collision=self_collision, self_collision_margin=2.0 * (max_move or MAX_MOVE))
+    return garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness, friction=friction, **layers)
+
+
+def _prepare(out: dict, mesh: GarmentMesh, fabric, collider, *, seam_stiffness: float, max_steps: int, max_move,
+             self_collision, friction, progress, seam_tolerance: float):
+    """Build `mesh`'s sewing scene into `out["scene"]` and compile the solver of its settle
+    from a given start (`_settle_sewn` with `x0`), for a thread. A failure here is left for
+    that settle to meet (it builds the scene, and compiles, itself then)."""
+    from ..solve import precompile_settle
+
+    try:
+        scene = out["scene"] = _sewing_scene(mesh, collider, seam_stiffness=seam_stiffness, max_move=max_move,
+                                             self_collision=self_collision, friction=friction)
+        start = np.asarray(scene.positions)
+        precompile_settle(scene.with_friction(start), fabric, start, max_steps=max_steps,
+                          progress=progress is not None, max_move=max_move)
+    except Exception:
+        pass
+
+
 def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: float, max_steps: int, max_move,
-                 self_collision, friction, progress, seam_tolerance: float, tightened: int = 0):
+                 self_collision, friction, progress, seam_tolerance: float, tightened: int = 0, scene=None):
     """Sew `mesh` from `x0` (default: its panels' placement) with seams and contact
     already `tightened` times stiffened: one settle, then tightenings (`SEAM_TOLERANCE`)
     up to `SEAM_ROUNDS` in all; with friction and from the placement (`x0` None), each in
-    rounds of `FRICTION_ROUND` steps.
+    rounds of `FRICTION_ROUND` steps. `scene`: its sewing scene (`_sewing_scene`), if built.
     Returns (positions, Newton steps, the last `Equilibrium`, tightenings done in all, the
     scene as tightened, its friction anchored where the last settle started)."""
     from ..solve import settle
 
-    layers = {} if self_collision is None else dict(
-        self_collision=self_collision, self_collision_margin=2.0 * (max_move or MAX_MOVE))
-    scene = garment_scene(mesh, colliders=(collider,), seam_stiffness=seam_stiffness, friction=friction, **layers)
+    if scene is None:
+        scene = _sewing_scene(mesh, collider, seam_stiffness=seam_stiffness, max_move=max_move,
+                              self_collision=self_collision, friction=friction)
 
     def stiffen(scene):
         # The body's contact stiffens with the seams: a tighter seam pulls the garment
