@@ -122,7 +122,9 @@ class LRUJit:
         call.precompile = precompile
         return call
 
-    def __call__(self, *args, **kwargs):
+    def _program(self, args, kwargs) -> tuple[Callable, object]:
+        """The program of these arguments' structure (made if there is none yet, the least
+        recently used dropped past `maxsize`), and their dynamic part."""
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
         key = _structure(args, kwargs)
         with self._lock:
@@ -133,6 +135,10 @@ class LRUJit:
                     self._programs.popitem(last=False)
             else:
                 self._programs.move_to_end(key)
+        return program, dynamic
+
+    def __call__(self, *args, **kwargs):
+        program, dynamic = self._program(args, kwargs)
         return program(dynamic)
 
     def precompile(self, *args, **kwargs) -> None:
@@ -141,14 +147,7 @@ class LRUJit:
         core). A call of the same structure then runs it at once, or, if it comes while the
         compile is under way, waits for it. The arguments are values, not tracers; only their
         shapes, dtypes and static parts matter."""
-        dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
-        key = _structure(args, kwargs)
-        with self._lock:
-            program = self._programs.get(key)
-            if program is None:
-                program = self._programs[key] = self._compile(static)
-                while len(self._programs) > self.maxsize:
-                    self._programs.popitem(last=False)
+        program, dynamic = self._program(args, kwargs)
         program.precompile(dynamic)
 
     @property

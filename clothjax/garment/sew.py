@@ -300,14 +300,17 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
     if mesh_c is not None:
         # The fine mesh's scene is built and its solver compiled in another thread while
         # the coarse garment is sewn: XLA compiles on one core, and the two solvers'
-        # compiles took 25 of the 1 cm skirt's 60 s one after the other.
-        warm = threading.Thread(target=_prepare, args=(fine, mesh, fabric, collider), kwargs=options, daemon=True)
+        # compiles took ~25 s of the 1 cm skirt's 60–70 s one after the other.
+        warm = threading.Thread(target=_prepare, args=(fine, mesh, fabric, collider), kwargs=options)
         warm.start()
-        # the coarse garment is sewn tight, and the fine one starts at that stiffness: it
-        # starts sewn, so the stiff seams pull it nowhere
-        xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
-        x0 = transfer(mesh_c, xc, mesh)
-        warm.join()
+        try:
+            # the coarse garment is sewn tight, and the fine one starts at that stiffness:
+            # it starts sewn, so the stiff seams pull it nowhere
+            xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
+            x0 = transfer(mesh_c, xc, mesh)
+        finally:
+            # also on an error: a process that ends while XLA compiles in a thread may abort
+            warm.join()
     x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened,
                                                    scene=fine.get("scene"), **options)
     return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
