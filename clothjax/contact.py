@@ -227,8 +227,8 @@ class Contact(eqx.Module):
     def hessian(self, x: Float[Array, "N 3"], area: Float[Array, " N"]) -> Float[Array, "N 3 3"]:
         """Per-particle 3×3 blocks of the penalty energy's exact Hessian, N/m: the energy is a
         sum over particles, so its Hessian is block diagonal, and a Hessian–vector product
-        from these blocks evaluates no distance (the mannequin's formula made up half the cost
-        of each of the solver's products, and half the compile of its linearisation)."""
+        from these blocks evaluates no distance (the mannequin's formula made up about half
+        the cost of each of the solver's products on the 1 cm skirt)."""
         def one(xi, ai):
             return jax.hessian(lambda y: 0.5 * self.stiffness * ai * self.penetration(y[None])[0] ** 2)(xi)
 

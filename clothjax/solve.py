@@ -152,8 +152,7 @@ def _line_search(value_and_grad: Callable, path: Callable, e: Array, g: Array, s
 
     Returns (t, E, ∇E at t). One loop evaluates every trial step with its gradient, so the
     energy and its gradient appear once in the compiled program (each copy costs compile
-    time: the solver is compiled per mesh), and the step taken needs no evaluation after
-    (most steps are taken at their first trial)."""
+    time: the solver is compiled per mesh), and the step taken needs no evaluation after."""
     tiny = lambda t: jnp.abs(t * slope) <= 1e-12 * (jnp.abs(e) + 1e-300)
     may_grow = ~tiny(1.0) & (2.0 <= longest)  # below round-off, a longer step is noise
 

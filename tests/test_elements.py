@@ -63,15 +63,20 @@ def test_contact_hessian_blocks_are_the_energys_hessian():
     they must be the diagonal blocks of the full Hessian, and every other block zero."""
     from clothjax.garment import Mannequin
 
-    contact = cj.Contact([cj.Plane(), Mannequin.make()], stiffness=1e6, margin=1e-3)
-    # particles in the margin of the floor, inside the torso's margin, and far from both
-    x = jnp.array([[0.3, 0.0, 2e-4], [0.0, -0.125, 1.05], [0.16, 0.0, 1.0], [5.0, 5.0, 5.0]])
-    area = jnp.array([1e-4, 2e-4, 3e-4, 1e-4])
-    full = jax.hessian(lambda y: contact.energy(y.reshape(-1, 3), area))(x.reshape(-1)).reshape(4, 3, 4, 3)
+    body = Mannequin.make()
+    contact = cj.Contact([cj.Plane(), body], stiffness=1e6, margin=1e-3)
+    # particles in the margin of the floor; of the body, at the front of the torso, inside
+    # the hip and on an arm; and far from both
+    x = jnp.array([[0.3, 0.0, 2e-4], [0.0, -0.10477, 1.04824], [0.17477, 0.00171, 0.94295],
+                   [0.40158, 0.0, 1.1522], [5.0, 5.0, 5.0]])
+    depth = np.asarray(body.signed_distance(x[1:4]))
+    assert np.all(np.abs(depth) < 1e-3) and depth.min() < 0  # in the margin, one inside
+    area = jnp.array([1e-4, 2e-4, 3e-4, 1e-4, 1e-4])
+    full = jax.hessian(lambda y: contact.energy(y.reshape(-1, 3), area))(x.reshape(-1)).reshape(5, 3, 5, 3)
     blocks = contact.hessian(x, area)
-    assert float(jnp.max(jnp.abs(blocks[:3]))) > 1.0  # the first three are in contact
-    for i in range(4):
-        for j in range(4):
+    assert np.all(np.max(np.abs(np.asarray(blocks[:4])), axis=(1, 2)) > 1.0)  # each of the four is in contact
+    for i in range(5):
+        for j in range(5):
             np.testing.assert_allclose(full[i, :, j, :], blocks[i] if i == j else 0.0, rtol=1e-9, atol=1e-9)
 
 
