@@ -119,6 +119,20 @@ def _shaded(x: np.ndarray, faces: np.ndarray, rgb: np.ndarray, light=(0.3, -0.8,
     return np.clip(rgb * (0.35 + 0.65 * np.abs(n @ light))[:, None], 0.0, 1.0)
 
 
+def _facing(skin, azim: float, elev: float) -> np.ndarray:
+    """(F,) which of a closed mesh's triangles (`trimesh.Trimesh`) a view from `azim`,
+    `elev` (degrees, matplotlib's) can see: those not facing away from it. Most of a
+    garment picture's time is matplotlib's work per polygon, and the skin's far side is
+    hidden behind its near side. A mesh whose winding is inconsistent or points inward
+    (negative volume) keeps every triangle."""
+    if not (skin.is_winding_consistent and skin.volume > 0):
+        return np.ones(len(skin.faces), bool)
+    a, e = np.radians(azim), np.radians(elev)
+    towards_camera = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    # -0.15, not 0: the perspective's rays reach ~6° off the view axis
+    return skin.face_normals @ towards_camera > -0.15
+
+
 def render_garment(garment, path: str | Path, report: dict | None = None) -> None:
     """Write a PNG of a sewn garment on its body: front, side and back views, the panels
     in different colours, the body grey (`garment.SewnGarment`; `report`: its `report()`,
@@ -131,35 +145,40 @@ def render_garment(garment, path: str | Path, report: dict | None = None) -> Non
     bx, bf = np.asarray(garment.body_vertices), np.asarray(garment.body_faces)
     # The cloth lies within millimetres of the skin, where the painter's ordering of the
     # triangles cannot tell which is in front: draw the skin 6 mm inside.
-    bx = bx - 6e-3 * trimesh.Trimesh(bx, bf, process=False).vertex_normals
+    skin = trimesh.Trimesh(bx, bf, process=False)
+    bx = bx - 6e-3 * skin.vertex_normals
     panel = np.asarray(garment.mesh.panel)[faces[:, 0]]
-    palette = colormaps["tab10"]
-    cloth_rgb = np.array([palette(p % 10)[:3] for p in panel]).reshape(-1, 3)
+    cloth_rgb = np.asarray(colormaps["tab10"](np.arange(10)))[panel % 10, :3]
     body_rgb = np.full((len(bf), 3), 0.78)
     points = np.concatenate([bx, x])
     tris = np.concatenate([bf, faces + len(bx)])
     # the body only from a little above to a little below the garment
     z = bx[bf].mean(1)[:, 2]
     near = (z >= x[:, 2].min() - 0.15) & (z <= x[:, 2].max() + 0.1)
-    keep = np.concatenate([near, np.ones(len(faces), bool)])
+    elev = 8
     plt, fig = _figure(12, 5.2)
     report = garment.report() if report is None else report
     for k, (azim, title) in enumerate(((-90, "front"), (0, "side (wearer's left)"), (90, "back"))):
         ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        keep = np.concatenate([near & _facing(skin, azim, elev), np.ones(len(faces), bool)])
         rgb = np.concatenate([body_rgb, cloth_rgb])
-        colours = _shaded(points, tris, rgb, light=(np.cos(np.radians(azim)) * 0.6, np.sin(np.radians(azim)) * 0.6, 0.5))
-        ax.add_collection3d(Poly3DCollection(points[tris[keep]], facecolors=colours[keep], edgecolors="none"))
+        a = np.radians(azim)
+        colours = _shaded(points, tris, rgb, light=(np.cos(a) * 0.6, np.sin(a) * 0.6, 0.5))
+        ax.add_collection3d(Poly3DCollection(points[tris[keep]], facecolors=colours[keep], edgecolors="none",
+                                             antialiased=False))  # no hairline gaps between triangles
         span = np.ptp(x, axis=0).max() / 2 + 0.05
         centre = (x.max(0) + x.min(0)) / 2
         for set_lim, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
             set_lim(c - span, c + span)
         ax.set_box_aspect((1, 1, 1))
-        ax.view_init(elev=8, azim=azim)
+        ax.view_init(elev=elev, azim=azim)
         ax.set_axis_off()
         ax.set_title(title, fontsize=9)
     fig.suptitle(f"{garment.name}: {report['particles']} particles, largest seam gap "
                  f"{1e3 * report['largest_seam_gap_m']:.1f} mm, {report['newton_steps']} Newton steps", fontsize=10)
     fig.text(0.5, 0.01, _fabric_line(garment), ha="center", fontsize=7)
-    fig.tight_layout(rect=(0, 0.04, 1, 0.95))
+    # fixed margins, not tight_layout: that draws every polygon once more to measure the
+    # axes (the views have no tick labels to fit)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.05, top=0.9, wspace=0.02)
     fig.savefig(path, format="png")
     plt.close(fig)

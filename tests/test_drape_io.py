@@ -54,3 +54,23 @@ def test_bad_paths(strip, tmp_path):
 def test_trimesh_export(strip):
     m = strip.to_trimesh()
     assert m.vertices.shape == (strip.positions.shape[0], 3)
+
+
+def test_a_garment_picture_leaves_out_only_the_skin_facing_away():
+    """`render._facing`: a view of a closed skin draws the triangles that face it or lie
+    within the perspective's margin of its silhouette, and leaves out the far side; a skin
+    wound inward or inconsistently is drawn whole (nothing it shows could be lost)."""
+    from clothjax.render import _facing
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    for azim, elev in ((-90, 8), (0, 8), (90, 8), (30, 60)):
+        a, e = np.radians(azim), np.radians(elev)
+        towards = sphere.face_normals @ [np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]
+        kept = _facing(sphere, azim, elev)
+        assert kept[towards >= 0].all() and not kept[towards < -0.2].any()
+        assert 0.5 < kept.mean() < 0.6
+    inward = trimesh.Trimesh(sphere.vertices, sphere.faces[:, ::-1], process=False)
+    assert _facing(inward, -90, 8).all()
+    scrambled = sphere.faces.copy()
+    scrambled[::2] = scrambled[::2, ::-1]
+    assert _facing(trimesh.Trimesh(sphere.vertices, scrambled, process=False), -90, 8).all()

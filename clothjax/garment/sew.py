@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
-import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -100,6 +100,14 @@ def body_and_mesh(body=None, *, spacing: float = 0.01):
 
     `body`: None (the built-in `Mannequin` at its defaults), a `Mannequin`, or a mesh
     (`trimesh.Trimesh` from `load_body`), whose signed distance is sampled every `spacing` m."""
+    collider, skin = _body(body, spacing)
+    return collider, skin()
+
+
+def _body(body, spacing: float):
+    """`body_and_mesh`'s (collider, a function of no arguments that makes the skin): the
+    mannequin's skin, a sampled isosurface (~1.8 s at 1.5 cm), is only needed for the
+    output, so `sew` makes it in another thread during the solve."""
     from .body import body_collider
     from .mannequin import Mannequin
 
@@ -109,8 +117,8 @@ def body_and_mesh(body=None, *, spacing: float = 0.01):
         # The formula, not `Mannequin.to_grid`: the grid compiles and runs quicker, but sewn
         # on it the 3 cm skirt's garment fit from the shell found 1.66 × the bend and the
         # 2 cm fit's error exceeded 3 σ (2026-12-25; not yet analysed)
-        return body, body.to_trimesh(max(spacing, 0.015))
-    return body_collider(body, spacing=spacing), body
+        return body, functools.partial(body.to_trimesh, max(spacing, 0.015))
+    return body_collider(body, spacing=spacing), lambda: body
 
 
 @dataclass(frozen=True, eq=False)
@@ -287,7 +295,7 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         raise ValueError(f"the coarse spacing must be a positive length in metres, got {coarse}")
     start = time.perf_counter()
     pattern = arrange(pattern, body, wrap=wrap)  # the pattern itself if nothing is to arrange
-    collider, skin = body_and_mesh(body, spacing=min(resolution, 0.01))
+    collider, make_skin = _body(body, min(resolution, 0.01))
     mesh = mesh_pattern(pattern, resolution, seam_bending=seam_bending, symmetric=symmetric)
     options = dict(seam_stiffness=seam_stiffness, seam_tolerance=seam_tolerance, max_steps=max_steps,
                    max_move=max_move, self_collision=self_collision, friction=friction, progress=progress)
@@ -297,22 +305,30 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
             mesh_c = mesh_pattern(pattern, coarse, seam_bending=seam_bending, symmetric=symmetric)
         except PatternError:
             pass  # a part narrower than the coarse spacing: the fine mesh is sewn from flat
-    if mesh_c is not None:
-        # The fine mesh's scene is built and its solver compiled in another thread while
-        # the coarse garment is sewn: XLA compiles on one core, and the two solvers'
-        # compiles took ~25 s of the 1 cm skirt's 60–70 s one after the other.
-        warm = threading.Thread(target=_prepare, args=(fine, mesh, fabric, collider), kwargs=options)
-        warm.start()
+    # Work the solve does not wait for runs in a second thread, one task after another:
+    # XLA compiles on one core and the solve leaves the other mostly idle. With a coarse
+    # mesh, first the fine mesh's scene and solver's compile (the two solvers' compiles
+    # took ~25 s of the 1 cm skirt's 60–70 s one after the other); then the body's skin
+    # and the body distance's compile for the report (`depth_inside`, ~0.8 s).
+    # Leaving the block waits for them, also on an error: a process that ends while XLA
+    # compiles in a thread may abort.
+    with ThreadPoolExecutor(max_workers=1) as helper:
+        prepared = None if mesh_c is None else helper.submit(_prepare, fine, mesh, fabric, collider, **options)
+        later = [helper.submit(make_skin), helper.submit(compiled_distance, collider, np.zeros((mesh.n_particles, 3)))]
         try:
-            # the coarse garment is sewn tight, and the fine one starts at that stiffness:
-            # it starts sewn, so the stiff seams pull it nowhere
-            xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
-            x0 = transfer(mesh_c, xc, mesh)
-        finally:
-            # also on an error: a process that ends while XLA compiles in a thread may abort
-            warm.join()
-    x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened,
-                                                   scene=fine.get("scene"), **options)
+            if mesh_c is not None:
+                # the coarse garment is sewn tight, and the fine one starts at that stiffness:
+                # it starts sewn, so the stiff seams pull it nowhere
+                xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
+                x0 = transfer(mesh_c, xc, mesh)
+                prepared.result()
+            x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened,
+                                                           scene=fine.get("scene"), **options)
+        except BaseException:
+            for task in later:  # a failed sewing needs neither (a task already running is waited for)
+                task.cancel()
+            raise
+        skin = later[0].result()
     return SewnGarment(pattern.name, mesh, x, fabric, collider, np.asarray(skin.vertices),
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
                        time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps,
