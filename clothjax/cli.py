@@ -498,5 +498,19 @@ def _main(argv: list[str] | None) -> int:
         return 1
 
 
+def run() -> None:
+    """The `clothjax` command (and `python -m clothjax.cli`): `main`, then the process ends
+    at once. Python's exit would then spend ~1.1 s in XLA's native destructors of the
+    compiled programs (measured after a garment's sewing); nothing is left to do by then:
+    `main`'s files are renamed into place and its thread and process pools joined before
+    it returns. Tests and scripts call `main`, which returns."""
+    import os
+
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -77,6 +77,18 @@ def test_fabrics_lists_the_named_fabrics(capsys):
     assert code == 0 and "cotton" in capsys.readouterr().out
 
 
+def test_the_command_ends_at_once_with_its_output_and_exit_status(tmp_path):
+    """`python -m clothjax.cli` (`cli.run`) leaves by `os._exit` after `main`: its piped
+    output is still complete, and its exit status is `main`'s."""
+    listed = run("fabrics")
+    import clothjax as cj
+
+    assert listed.returncode == 0 and listed.stdout.count("bending length") == len(cj.named_fabrics())
+    assert listed.stdout.endswith("\n") and listed.stderr == ""
+    bad = run("drape", "cantilever", "--out", str(tmp_path / "x.h5"), "--bend=-1e-5")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "Fabric.bend must be positive" in bad.stderr
+
+
 # ------------------------------------------------------------------------------ clothjax fit
 @pytest.fixture(scope="module")
 def strip_scan(tmp_path_factory):
