@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import equinox as eqx
+import jax
 import numpy as np
 
 from ..collision import crossings
@@ -376,9 +377,13 @@ def _settle_sewn(mesh: GarmentMesh, fabric, collider, x0, *, seam_stiffness: flo
     def stiffen(scene):
         # The body's contact stiffens with the seams: a tighter seam pulls the garment
         # harder against the body (parts of the dress sank 4 mm into it with the contact
-        # left as it was). Same arrays and arguments, so the same compiled solve.
-        scene = eqx.tree_at(lambda s: s.springs.stiffness, scene, SEAM_STIFFENING * scene.springs.stiffness)
-        return eqx.tree_at(lambda s: s.contact.stiffness, scene, SEAM_STIFFENING * scene.contact.stiffness)
+        # left as it was). Same arrays and arguments, so the same compiled solve. Scaled in
+        # NumPy and put on the device as it is: a jax product or `jnp.asarray` compiles a
+        # small program, which waited 1.6-2.0 s for the fine solver's compile in the other
+        # thread (the 1 cm skirt, between its coarse settles).
+        stiffer = lambda a: jax.device_put(SEAM_STIFFENING * np.asarray(a))
+        scene = eqx.tree_at(lambda s: s.springs.stiffness, scene, stiffer(scene.springs.stiffness))
+        return eqx.tree_at(lambda s: s.contact.stiffness, scene, stiffer(scene.contact.stiffness))
 
     for _ in range(tightened):
         scene = stiffen(scene)
