@@ -410,3 +410,23 @@ def test_gradient_through_the_sewn_skirt_matches_finite_differences():
         fd = (up - down) / (2 * h)
         assert float(exact[name]) == pytest.approx(fd, rel=0.02), (name, h)
         assert float(exact[name]) != 0, name
+
+
+def test_the_coarse_mesh_sews_against_the_mannequins_sampled_distance():
+    """`sew`'s coarse start sews against `Mannequin.to_grid` (quicker to compile; the fine
+    mesh settles against the formula): near the skin it is within a fraction of a
+    millimetre of the formula; a body given as a mesh or a solid is used as it is."""
+    import importlib
+
+    import jax.numpy as jnp
+
+    sewing = importlib.import_module("clothjax.garment.sew")
+    body = G.Mannequin.make()
+    grid = sewing._coarse_body(body)
+    assert isinstance(grid, cj.GridSDF)
+    skin = np.asarray(body.to_trimesh(0.02).vertices)
+    near = skin + np.random.default_rng(0).normal(0.0, 5e-3, skin.shape)  # within ~1 cm of the skin
+    error = np.abs(np.asarray(grid.signed_distance(jnp.asarray(near)) - body.signed_distance(jnp.asarray(near))))
+    assert np.quantile(error, 0.99) < 3e-4 and error.max() < 2e-3
+    solid = cj.Capsule((0, 0, 0), (1, 0, 0), 0.1)
+    assert sewing._coarse_body(solid) is solid

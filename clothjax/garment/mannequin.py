@@ -205,8 +205,9 @@ class Mannequin(Collider):
         legs and neck), and quicker to compile and evaluate (2026-12-25, runs alternated):
         the contact's Hessian–vector product on 7,000 particles compiles in 0.7–0.9 s
         against 2.2 s and runs in 1.4–2.2 ms against 2.4–2.6 ms; the 2 cm skirt's whole
-        solver compiles in 5.7–7.6 s against 8.9–12.1 s. Not what `sew` uses (see
-        `body_and_mesh`)."""
+        solver compiles in 5.7–7.6 s against 8.9–12.1 s. `sew` uses it only for the coarse
+        mesh it sews first (`sew.COARSE_BODY_SPACING`); the garment settles against the
+        formula (see `body_and_mesh`)."""
         origin, values = self.sampled(spacing)
         return GridSDF(origin, spacing, values)
 

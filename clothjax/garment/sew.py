@@ -261,7 +261,8 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
         coarse: a coarser spacing (m) to sew at first (`COARSE_SPACING`), or None: the
             garment is sewn, tightened and draped on that mesh, carried onto the
             `resolution` mesh (`meshing.transfer`) and settled there with the tightened
-            seams, so the fine solve starts sewn. Used only where it is at least 2 ×
+            seams, so the fine solve starts sewn (the built-in mannequin is its sampled
+            distance there, `COARSE_BODY_SPACING`). Used only where it is at least 2 ×
             `resolution` (a mesh less than twice as coarse saves less than its compile)
             and the pattern can be meshed at it (else the fine mesh is sewn from flat).
         wrap: roll every placed panel onto a cylinder around a body part first, the one
@@ -320,7 +321,8 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
             if mesh_c is not None:
                 # the coarse garment is sewn tight, and the fine one starts at that stiffness:
                 # it starts sewn, so the stiff seams pull it nowhere
-                xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, collider, None, **options)
+                xc, coarse_steps, _, tightened, _ = _settle_sewn(mesh_c, fabric, _coarse_body(collider), None,
+                                                                 **options)
                 x0 = transfer(mesh_c, xc, mesh)
                 prepared.result()
             x, steps, eq, tightening, scene = _settle_sewn(mesh, fabric, collider, x0, tightened=tightened,
@@ -334,6 +336,25 @@ def sew(pattern: Pattern, fabric, *, body=None, resolution: float = 0.01, seam_s
                        np.asarray(skin.faces), steps, float(eq.residual), bool(eq.converged),
                        time.perf_counter() - start, seam_stiffness * SEAM_STIFFENING**tightening, coarse_steps,
                        scene)
+
+
+COARSE_BODY_SPACING = 0.01
+"""Spacing (m) of the sampled distance (`Mannequin.to_grid`) the built-in mannequin is
+replaced by while the coarse mesh sews (`sew`'s `coarse`); the fine mesh settles against
+its formula. The coarse garment is only the fine one's start, and the formula is most of the
+coarse solver's compile. The 1 cm symmetric skirt (2026-12-25, runs alternated) sewed in
+40.0 and 40.9 s against 47.6 and 51.8 s with the formula (177 + 67 Newton steps against
+180 + 68); sampling the grid takes ~1.6 s of that."""
+
+
+def _coarse_body(collider):
+    """The body the coarse mesh is sewn against: the mannequin's distance sampled every
+    `COARSE_BODY_SPACING` m and interpolated by a C² B-spline (within 0.18 mm of the formula
+    near the skin, 99th percentile; `Mannequin.to_grid`), which the 2 cm skirt's solver
+    compiles in 5.8 s against 9.2 s with the formula; any other collider as it is."""
+    from .mannequin import Mannequin
+
+    return collider.to_grid(COARSE_BODY_SPACING) if isinstance(collider, Mannequin) else collider
 
 
 def _sewing_scene(mesh: GarmentMesh, collider, *, seam_stiffness: float, max_move, self_collision, friction):
