@@ -239,6 +239,7 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             dq = jnp.where(finite, dq, 0.0)
             if max_move is None:
                 capped, longest = jnp.asarray(False), jnp.inf
+                overshoot = jnp.asarray(1.0, dq.dtype)
                 # the model's curvature along dq without the damping (CG's own)
                 curvature = jnp.where(finite, dq_curvature, 0.0) - mu * jnp.vdot(dq, mdiag * dq)
             else:
@@ -247,6 +248,7 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
                 # move let one particle that pushes against the body freeze all the others.
                 length = jnp.linalg.norm(dq, axis=1, keepdims=True)
                 capped = jnp.any(length > max_move)
+                overshoot = jnp.max(length) / max_move  # before the cap
                 dq = dq * jnp.minimum(1.0, max_move / jnp.maximum(length, 1e-300))
                 # the line search's longest step: t · (the farthest move) ≤ max_move
                 longest = max_move / jnp.maximum(jnp.max(jnp.linalg.norm(dq, axis=1)), 1e-300)
@@ -283,8 +285,14 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             # A step held back by max_move raises the damping instead: a small μ lets the
             # nearly free modes (a garment not yet resting on the body) dominate the Newton
             # step, and that step, cut to max_move, moves the cloth rigidly to no purpose.
+            # A capped step the line search cut short (each particle's move held back on its
+            # own bends the Newton step, and stiff seams and membrane then stop it) raises it
+            # by as much as the step overshot max_move, 4- to 100-fold: doubled, as before, a
+            # run of such steps each moved the cloth by ~10⁻¹⁰ m (about a tenth of the 1 cm
+            # skirt's and dress's Newton steps, 2026-12-25).
             full = accept & (t >= 1.0) & (ratio > 0.5) & ~capped
-            mu = jnp.where(full, mu / 10.0, jnp.where(capped, 2.0 * mu, jnp.where(accept & (t >= 0.25), mu, 4.0 * mu)))
+            mu = jnp.where(full, mu / 10.0, jnp.where(capped & (t >= 0.25), 2.0 * mu, jnp.where(
+                capped, jnp.clip(overshoot, 4.0, 100.0) * mu, jnp.where(accept & (t >= 0.25), mu, 4.0 * mu))))
             # below 10⁻⁶ μ₀ the damping is negligible; keeping it there lets a failed step
             # bring it back to a useful value in a few increases
             mu = jnp.maximum(mu, 1e-6 * mu0)
