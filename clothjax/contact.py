@@ -2,10 +2,10 @@
 
 A collider is a rigid solid described by its signed distance d(x) (m, negative inside).
 Contact is a penalty energy ½ k A_i p_i² per particle, where p_i is the depth of particle i
-inside the contact margin (smoothed over a tenth of the margin so that Newton's method sees
-a smooth energy), k a pressure per unit penetration (Pa/m = N/m³) and A_i the particle's
-rest area, so the penalty is the same at any mesh resolution. No friction: static drapes
-are computed without it.
+inside the contact margin (its stiffness built up smoothly over the first `Contact.onset`
+of that depth, so that Newton's method sees a smooth energy), k a pressure per unit
+penetration (Pa/m = N/m³) and A_i the particle's rest area, so the penalty is the same at
+any mesh resolution. Friction, where wanted, is `clothjax.Friction`.
 """
 
 from __future__ import annotations
@@ -193,31 +193,65 @@ class GridSDF(Collider):
         return jnp.einsum("mi,mj,mk,mijk->m", w[0], w[1], w[2], c) + outside
 
 
+ONSET = 3.0
+"""Default `Contact.onset`, in contact margins: the penalty's stiffness builds up over the
+first 1.5 mm of depth behind the default 0.5 mm margin, reaching k at 1 mm inside the
+collider's surface. At the default k = 10⁶ N/m³, cloth resting under its own weight (~1.5 Pa)
+sits 0.32 mm into the margin, 0.18 mm off the surface (0.58 mm with the softplus below);
+pressed at 100 Pa, 0.32 mm inside it. Sewing stiffens the contact ten- or a hundred-fold
+(`garment.SEAM_STIFFENING`): at 10⁷ N/m³ and 100 Pa, 0.02 mm off the surface.
+
+Why a polynomial onset, and this wide: the penalty was smoothed by a softplus over a tenth
+of the margin, whose exponential tail reached past the margin, ever stiffer inward (the
+curvature grows e²-fold per 0.05 mm). Cloth resting on a body sat in that tail, and a
+Newton step that overshot into it came back 0.025 mm a step: the 1 cm dress's fine solve
+took 207 Newton steps, most of them short, its largest forces on particles 0.6–0.7 mm
+from the skin (2026-12-25). With this onset, 86 steps (its seams closed after one
+tightening, not two) and the coarse garment's 310 against 357; with the solver's damping
+after a cut-short capped step too, 98 and 266 (85 s against 127 s; the skirt and shirt
+about as before: 60 + 238 steps against 67 + 177, 106 + 265 against 109 + 254). The onset
+is exactly zero beyond the margin: a particle that does not touch feels nothing."""
+
+
+def _onset(s: Float[Array, " N"], width: Float[Array, ""]) -> Float[Array, " N"]:
+    """Penetration p(s), m, of a particle s m inside the margin: 0 for s ≤ 0, w (r³ − r⁴/2) on
+    r = s/w ∈ [0, 1] (p'' = 6 r (1 − r) / w: the stiffness builds up C²-smoothly), s − w/2
+    beyond (the full penalty)."""
+    r = jnp.maximum(s / width, 0.0)
+    inner = jnp.minimum(r, 1.0)
+    return width * jnp.where(r < 1.0, inner**3 - 0.5 * inner**4, r - 0.5)
+
+
 class Contact(eqx.Module):
     """Penalty contact of all particles with a set of colliders.
 
     Attributes:
         colliders: the rigid solids.
         stiffness: penalty pressure per unit penetration, N/m³ (default 1e6: a 0.2 kg/m²
-            fabric resting on a collider sinks in by about 2 µm).
+            fabric resting on a collider sinks 0.3 mm into the margin, see `ONSET`).
         margin: contact offset (half the cloth thickness), m.
+        onset: depth behind the margin over which the penalty's stiffness builds up from
+            zero, m (default `ONSET` × margin).
     """
 
     colliders: tuple[Collider, ...]
     stiffness: Float[Array, ""]
     margin: Float[Array, ""]
+    onset: Float[Array, ""]
 
-    def __init__(self, colliders, stiffness: ArrayLike = 1e6, margin: ArrayLike = 5e-4):
+    def __init__(self, colliders, stiffness: ArrayLike = 1e6, margin: ArrayLike = 5e-4,
+                 onset: ArrayLike | None = None):
         self.colliders = tuple(colliders)
         self.stiffness = jnp.asarray(stiffness, dtype=float)
         self.margin = jnp.asarray(margin, dtype=float)
+        self.onset = ONSET * self.margin if onset is None else jnp.asarray(onset, dtype=float)
 
     def penetration(self, x: Float[Array, "N 3"]) -> Float[Array, " N"]:
-        """Depth of each particle inside the contact margin of any collider, m (≥ 0)."""
+        """Depth of each particle inside the contact margin of any collider, m (≥ 0; its
+        stiffness's smooth onset, `ONSET`, included)."""
         depth = jnp.zeros(x.shape[0], dtype=x.dtype)
-        width = 0.1 * self.margin
         for c in self.colliders:
-            depth = depth + width * jax.nn.softplus((self.margin - c.signed_distance(x)) / width)
+            depth = depth + _onset(self.margin - c.signed_distance(x), self.onset)
         return depth
 
     def energy(self, x: Float[Array, "N 3"], area: Float[Array, " N"]) -> Float[Array, ""]:

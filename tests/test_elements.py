@@ -80,6 +80,30 @@ def test_contact_hessian_blocks_are_the_energys_hessian():
             np.testing.assert_allclose(full[i, :, j, :], blocks[i] if i == j else 0.0, rtol=1e-9, atol=1e-9)
 
 
+def test_contact_penalty_is_zero_beyond_the_margin_and_builds_up_c2_smoothly_over_its_onset():
+    """The penetration p(s) of a particle s inside the margin: 0 for s <= 0, the full
+    penalty's s - w/2 beyond the onset w, and p, p', p'' continuous at both joins (Newton's
+    model of the energy ½ k p² has no jumps in its curvature)."""
+    margin = 5e-4
+    contact = cj.Contact([cj.Plane()], stiffness=1e6, margin=margin)
+    w = float(contact.onset)
+    assert w == pytest.approx(cj.contact.ONSET * margin)
+    p = lambda s: contact.penetration(jnp.array([[0.0, 0.0, margin - s]]))[0]
+    dp, ddp = jax.grad(p), jax.grad(jax.grad(p))
+    for s in (-1e-3, -1e-9, 0.0):
+        assert float(p(s)) == 0.0 and float(dp(s)) == 0.0
+    for s in (w, 1.5 * w, 4 * w):
+        np.testing.assert_allclose(float(p(s + 1e-9)), s + 1e-9 - 0.5 * w, rtol=1e-9)
+    h = 1e-7 * w
+    for join in (0.0, w):
+        for f, scale in ((p, w), (dp, 1.0), (ddp, 1.0 / w)):  # each of order 1 × its scale
+            np.testing.assert_allclose(float(f(join - h)), float(f(join + h)), atol=1e-5 * scale)
+    # monotone: deeper is always pushed harder
+    s = jnp.linspace(0.0, 2 * w, 201)
+    force = jax.vmap(lambda s: p(s) * dp(s))(s)
+    assert np.all(np.diff(np.asarray(force)) > 0)
+
+
 def test_contact_pushes_out_of_colliders():
     contact = cj.Contact([cj.Plane(), cj.Sphere((0, 0, 1.0), 0.5)], stiffness=1e6, margin=1e-3)
     x = jnp.array([[0.0, 0.0, -1e-3], [0.0, 0.0, 0.6], [5.0, 5.0, 5.0]])

@@ -5,7 +5,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.optimize import brentq
-from scipy.special import expit
 
 import clothjax as cj
 from clothjax import mesh
@@ -22,11 +21,11 @@ def _on_slope(friction):
     along = np.array([np.cos(SLOPE), 0.0, np.sin(SLOPE)])
     uv = np.asarray(cloth.uv)
     margin, stiffness = 5e-4, 1e6
-    # the penalty's depth is p = w softplus(z), z = (margin − d) / w, w = margin / 10: its
-    # pressure k p σ(z) carries ρ g cos α
-    width, pressure = 0.1 * margin, FABRIC.density * cj.GRAVITY * np.cos(SLOPE)
-    z = brentq(lambda z: stiffness * width * np.logaddexp(0.0, z) * expit(z) - pressure, -20.0, 20.0, xtol=1e-14)
-    distance = margin - width * z
+    # the distance d from the plane at which the penalty's pressure carries ρ g cos α
+    contact = cj.Contact((cj.Plane(),), stiffness, margin)
+    pushed = jax.grad(lambda d: -contact.energy(jnp.array([[0.0, 0.0, d]]), jnp.ones(1)))
+    pressure = FABRIC.density * cj.GRAVITY * np.cos(SLOPE)
+    distance = brentq(lambda d: float(pushed(d)) - pressure, -margin, margin, xtol=1e-14)
     x = uv[:, :1] * along + uv[:, 1:] * np.array([0.0, 1.0, 0.0]) + distance * normal
     scene = cj.Scene.build(cloth, positions=x, colliders=(cj.Plane((0.0, 0.0, 0.0), normal),),
                            contact_stiffness=stiffness, contact_margin=margin, friction=friction)

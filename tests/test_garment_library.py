@@ -392,22 +392,26 @@ def test_gradient_through_the_sewn_skirt_matches_finite_differences():
               "density": lambda c: fabric.replace(density=c * fabric.density)}
     exact = {"bend warp": grad.bend[0] * fabric.bend[0], "bend weft": grad.bend[1] * fabric.bend[1],
              "density": grad.density * fabric.density}  # dL/d(log parameter)
-    base = float(loss(fabric, 1500))
     for name, at in scaled.items():
-        # The step is the longest of these over which the loss is smooth on the base drape's
-        # fold branch: its one-sided slopes differ by at most 2 % of their mean. Measured
-        # 2026-12-25 for the density: at ±1 % forward −3.0e-5, backward −1.9e-6 (+1 % moved
-        # the skirt onto another branch); at ±0.3 % they differed by 3.2 % of their mean and
-        # the central difference was 3.1 % from the derivative (−1.688e-6); at ±0.1 % by
-        # 0.5 %, and the central difference 0.3 % from it.
-        for h in (0.01, 0.003, 0.001, 0.0003):
-            up, down = float(loss(at(1 + h), 1500)), float(loss(at(1 - h), 1500))
-            forward, backward = (up - base) / h, (base - down) / h
-            if abs(forward - backward) <= 0.01 * abs(forward + backward):
+        # The step: the longest of these whose central difference agrees within 1 % with the
+        # next shorter one's, which is then taken (a step that moves the drape onto another
+        # fold branch changes it by far more; on one branch it changes by O(h²)). Measured
+        # 2026-12-25 for the density, on the drape sewn that morning: at ±1 % the loss went
+        # forward −3.0e-5, backward −1.9e-6 (+1 % moved the skirt onto another branch); at
+        # ±0.3 % the central difference was 3.1 % from the derivative (−1.688e-6), at ±0.1 %
+        # 0.3 %. On the drape sewn since (the contact's polynomial onset): central
+        # differences −1.7106e-6, −1.7098e-6, −1.7097e-6 at ±1, 0.3, 0.1 % against the
+        # derivative's −1.7097e-6, while the one-sided slopes (once this test's criterion)
+        # differ by the loss's curvature, 70 % of their mean at ±1 % and 2.3 % at ±0.03 %.
+        previous = None
+        for h in (0.01, 0.003, 0.001, 0.0003, 0.0001):
+            fd = (float(loss(at(1 + h), 1500)) - float(loss(at(1 - h), 1500))) / (2 * h)
+            if previous is not None and abs(fd - previous) <= 0.01 * abs(fd):
                 break
+            previous = fd
         else:
-            pytest.fail(f"{name}: every step moved the drape off its fold branch")
-        fd = (up - down) / (2 * h)
+            pytest.fail(f"{name}: no two steps' central differences agree: every step moved the drape off its "
+                        "fold branch")
         assert float(exact[name]) == pytest.approx(fd, rel=0.02), (name, h)
         assert float(exact[name]) != 0, name
 
