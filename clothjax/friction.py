@@ -77,9 +77,9 @@ class Friction(eqx.Module):
         slip at each anchoring, and a garment settled in rounds would slide round the body
         as if frictionless, a millimetre a round."""
         force = jax.vmap(jax.grad(lambda y, a: contact.energy(y[None], a[None])))(x, area)
-        # In contact: pressed by at least CONTACT_PRESSURE. The smoothed penalty reaches
-        # beyond the margin (cloth resting on a body under its weight sits there), and
-        # ever more weakly farther out, where a particle only passes by.
+        # In contact: pressed by at least CONTACT_PRESSURE. The penalty's stiffness builds
+        # up from zero at the margin (`contact.ONSET`): a particle just inside it, passing
+        # by, is pressed by far less than cloth resting there under its weight.
         magnitude = jnp.linalg.norm(force, axis=1)
         magnitude = jnp.where(magnitude >= CONTACT_PRESSURE * area, magnitude, 0.0)
         normals = force / jnp.where(magnitude > 0, magnitude, 1.0)[:, None]
