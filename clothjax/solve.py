@@ -291,8 +291,8 @@ def _minimise(scene: Scene, fabric: Fabric, q0: Float[Array, "n 3"], rtol: float
             # run of such steps each moved the cloth by ~10⁻¹⁰ m (about a tenth of the 1 cm
             # skirt's and dress's Newton steps, 2026-12-25).
             full = accept & (t >= 1.0) & (ratio > 0.5) & ~capped
-            mu = jnp.where(full, mu / 10.0, jnp.where(capped & (t >= 0.25), 2.0 * mu, jnp.where(
-                capped, jnp.clip(overshoot, 4.0, 100.0) * mu, jnp.where(accept & (t >= 0.25), mu, 4.0 * mu))))
+            mu = jnp.select([full, capped & (t >= 0.25), capped, accept & (t >= 0.25)],
+                            [mu / 10.0, 2.0 * mu, jnp.clip(overshoot, 4.0, 100.0) * mu, mu], 4.0 * mu)
             # below 10⁻⁶ μ₀ the damping is negligible; keeping it there lets a failed step
             # bring it back to a useful value in a few increases
             mu = jnp.maximum(mu, 1e-6 * mu0)
